@@ -13,9 +13,11 @@ labels. Training:
    ``weight_factor · missed + false alarms`` on *streams* built from the training examples
    (concatenated in random order, negatives included), with scores from a 2-fold cross-fit so the
    thresholds see held-out scores; then (``detector_tuning="segments"``, the default) the detector
-   itself is run over those streams for a grid of per-class frame-score shifts and thresholds and
-   each class keeps the setting with the least weighted binary error on *frames* (missed gesture
-   time vs false-alarm time, as Ward's metrics count them) — see :func:`tune_detector`;
+   itself is run over those streams for a grid of per-class frame-score shifts, thresholds and
+   event widenings (``extend_``: the part of a gesture before and after its best-scoring frames),
+   and each class keeps the setting with the least weighted binary error on *frames* (missed
+   gesture time vs false-alarm time, as Ward's metrics count them) whose false-alarm rate stays
+   within ``max_false_rate`` — see :func:`tune_detector`;
 5. a multinomial logistic regression on histograms gives each detection's probability.
 
 Variants: ``vanilla`` fires when the running sum crosses the threshold; ``generated`` adds mixing
@@ -88,7 +90,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                  neutral_label: str = "neutral", threshold_streams: int = 2, random_state: int | None = 0,
                  max_codebook_samples: int = 60_000, block_clip: float | None = None,
                  max_threshold_frames: int = 40_000, recognition_head: str = "sqrt",
-                 detector_tuning: str = "segments", max_tuning_frames: int = 12_000):
+                 detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
+                 max_false_rate: float = 0.02):
         self.variant = variant
         self.alpha = alpha
         self.beta = beta
@@ -114,6 +117,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.recognition_head = recognition_head
         self.detector_tuning = detector_tuning
         self.max_tuning_frames = max_tuning_frames
+        self.max_false_rate = max_false_rate
 
     # -- validation ------------------------------------------------------------------------
     def _check_params(self):
@@ -132,6 +136,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         if self.detector_tuning not in DETECTOR_TUNINGS:
             raise ValueError(f"detector_tuning must be one of {', '.join(DETECTOR_TUNINGS)}, "
                              f"got {self.detector_tuning!r}")
+        if not (isinstance(self.max_false_rate, (int, float)) and 0.0 <= self.max_false_rate < 1.0):
+            raise ValueError(f"max_false_rate must be within [0, 1), got {self.max_false_rate!r}")
         if self.normalisation not in ("rms", "paper"):
             raise ValueError(f"normalisation must be 'rms' or 'paper', got {self.normalisation!r}")
         get_joint_set(self.joint_set)
@@ -349,6 +355,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             "descriptors": int(len(allv)), "codebook_size": int(K),
             "skipped_examples": int(len(skipped)),
             "frame_shift": [round(float(v), 6) for v in self.frame_shift_],
+            "extend": np.round(self.extend_, 3).tolist(),
         }
         say(1.0, "done")
         return self
@@ -405,12 +412,14 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             _check_callbacks(cancelled)
         thresholds = learn_thresholds(streams, n_classes, float(self.weight_factor))
         self.frame_shift_ = np.zeros(n_classes)
+        self.extend_ = np.zeros((n_classes, 2))
         if self.detector_tuning == "segments":
             # the tuning runs the detector's state machine for ~100 settings per frame: a bounded
             # share of the threshold streams keeps a 10^6-descriptor fit inside its time budget
-            shift, thresholds = tune_detector(
+            shift, thresholds, self.extend_ = tune_detector(
                 _first_frames(streams, int(self.max_tuning_frames)), thresholds, float(self.weight_factor),
-                self.negative_wait_, self.neutral_index_, cancelled=cancelled)
+                self.negative_wait_, self.neutral_index_, max_false_rate=float(self.max_false_rate),
+                cancelled=cancelled)
             self.b_ = self.b_ + shift
             self.frame_shift_ = shift
         return thresholds
@@ -589,23 +598,22 @@ def _first_frames(streams, cap: int):
 
 SHIFT_STEPS = (0.0, 0.15, 0.3, 0.5, 0.75)
 THRESHOLD_STEPS = (0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
+# an event widened backwards / forwards by these fractions of its length (see online.widen)
+LEAD_STEPS = (0.0, 0.2, 0.4, 0.6)
+TAIL_STEPS = (0.0, 0.2, 0.4)
 
 
-def _coverage(streams, shift, theta, wait: int, neutral_index: int, cancelled=None):
+def _run_settings(streams, shift, theta, wait: int, neutral_index: int, cancelled=None):
     """Run the detector's own state machine (:class:`~.online.DetectionCore`) over ``streams`` for
     ``n`` settings at once (one slot each): frame scores ``(s + shift[k]) / theta[k]`` against a
-    threshold of 1, which fires exactly where ``s + shift[k]`` crosses ``theta[k]``.
-    Returns per setting and class the frames detected inside / outside that class's segments
-    ``(n, C)`` each, and the class's positive / negative frame counts ``(C,)``."""
+    threshold of 1, which fires exactly where ``s + shift[k]`` crosses ``theta[k]``. Returns per
+    stream its truth and the events ``(setting, class, start, end)`` as an int array, unwidened."""
     from .online import DetectionCore
 
     n, C = shift.shape
-    tp = np.zeros((n, C))
-    fp = np.zeros((n, C))
-    pos = np.zeros(C)
-    neg = np.zeros(C)
     slots = np.arange(n)
     u = np.zeros((n, 1))
+    out = []
     for s, truth, _ in streams:
         T = len(s)
         core = DetectionCore(np.ones(C), np.zeros(1), np.zeros(C, dtype=np.int64), wait, wait <= 0,
@@ -618,13 +626,32 @@ def _coverage(streams, shift, theta, wait: int, neutral_index: int, cancelled=No
                 _check_callbacks(cancelled)
         for k in range(n):
             events += core.finish(k, T - 1)
+        ev = np.array([e[:4] for e in events], dtype=np.int64).reshape(-1, 4)
+        out.append((truth, ev))
+    return out
+
+
+def _cover(runs, n: int, C: int, lead=None, tail=None):
+    """Frames detected inside / outside each class's segments ``(n, C)`` each, for the events of
+    :func:`_run_settings` widened by ``lead`` / ``tail`` ``(n, C)`` fractions, and the class's
+    positive / negative frame counts ``(C,)``."""
+    tp = np.zeros((n, C))
+    fp = np.zeros((n, C))
+    pos = np.zeros(C)
+    neg = np.zeros(C)
+    for truth, ev in runs:
+        T = len(truth)
+        k, c, a, b = ev.T
+        if lead is not None and len(ev):
+            length = b - a
+            a = a - (lead[k, c] * length + 0.5).astype(np.int64)
+            b = b + (tail[k, c] * length + 0.5).astype(np.int64)
+        a, b = np.clip(a, 0, T), np.clip(b, 0, T)
+        keep = b > a
         # difference arrays: coverage of each (setting, class)
         diff = np.zeros((n, C, T + 1), dtype=np.int32)
-        for k, c, a, b, *_ in events:
-            a, b = max(0, a), min(T, b)
-            if b > a:
-                diff[k, c, a] += 1
-                diff[k, c, b] -= 1
+        np.add.at(diff, (k[keep], c[keep], a[keep]), 1)
+        np.add.at(diff, (k[keep], c[keep], b[keep]), -1)
         cover = np.cumsum(diff[:, :, :T], axis=2) > 0
         onehot = truth[None, :] == np.arange(C)[:, None]  # (C, T)
         tp += (cover & onehot[None]).sum(axis=2)
@@ -634,21 +661,30 @@ def _coverage(streams, shift, theta, wait: int, neutral_index: int, cancelled=No
     return tp, fp, pos, neg
 
 
+def _coverage(streams, shift, theta, wait: int, neutral_index: int, cancelled=None, lead=None, tail=None):
+    """:func:`_cover` of :func:`_run_settings`: the detector's frame coverage per setting and class."""
+    n, C = shift.shape
+    return _cover(_run_settings(streams, shift, theta, wait, neutral_index, cancelled), n, C, lead, tail)
+
+
 def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_index: int = -1,
                   shift_steps=SHIFT_STEPS, threshold_steps=THRESHOLD_STEPS, max_false_rate: float = 0.02,
-                  cancelled=None):
-    """Per-class frame-score shift and threshold chosen on whole segments.
+                  lead_steps=LEAD_STEPS, tail_steps=TAIL_STEPS, cancelled=None):
+    """Per-class frame-score shift, threshold and event widening chosen on whole segments.
 
     The event thresholds of :func:`learn_thresholds` count hits and false alarms, but a hit that
     covers a fifth of the gesture counts as much as one that covers all of it; and the SVM bias puts
     the frame score near zero at the gesture's edges, so the maximum subarray (and so the event) is
     the gesture's middle. Here the detector itself runs over the same held-out training streams for
     a grid of (shift, threshold) settings — the shift added to every frame score of the class, in
-    units of that class's frame-score spread, the threshold a multiple of the learned one — and each
-    class keeps the setting that minimises the paper's weighted binary error on *frames*,
+    units of that class's frame-score spread, the threshold a multiple of the learned one — and its
+    events are widened by a grid of (lead, tail) fractions of their length; each class keeps the
+    setting that minimises the paper's weighted binary error on *frames*,
     ``weight_factor · missed frames + false-alarm frames`` (both over the class's positive /
-    negative time, as Ward's tpr and tnr are). Returns ``(shift (C,), thresholds (C,))``; the
-    result is never worse on these streams than no shift with the learned thresholds.
+    negative time, as Ward's tpr and tnr are), among those whose false-alarm rate stays within
+    ``max_false_rate`` (or the untouched detector's). Returns ``(shift (C,), thresholds (C,),
+    extend (C, 2))``; the result is never worse on these streams than no shift, the learned
+    thresholds and no widening.
     """
     thresholds = np.asarray(thresholds, dtype=np.float64)
     C = len(thresholds)
@@ -659,39 +695,62 @@ def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_
     theta = np.array([[m] * C for _, m in grid]) * thresholds
     finite = np.isfinite(thresholds)
     theta = np.where(finite, theta, 1e12)
-    tp, fp, pos, neg = _coverage(streams, shift, theta, wait, neutral_index, cancelled)
+    n = len(grid)
+    runs = _run_settings(streams, shift, theta, wait, neutral_index, cancelled)
+    widths = [(lead, tail) for lead in lead_steps for tail in tail_steps]
+    if (0.0, 0.0) not in widths:
+        widths.insert(0, (0.0, 0.0))
+    cov = [_cover(runs, n, C, np.full((n, C), lead), np.full((n, C), tail)) for lead, tail in widths]
+    tp = np.concatenate([c[0] for c in cov])  # (len(widths) * n, C): widening-major
+    fp = np.concatenate([c[1] for c in cov])
+    pos, neg = cov[0][2], cov[0][3]
+    full = [(g, w) for w in widths for g in grid]
 
     def cost(tp, fp):  # (n, C) -> (n, C) frame-level weighted error
         return weight_factor * (1.0 - tp / np.maximum(pos, 1)) * (pos > 0) + fp / np.maximum(neg, 1)
 
     targets = [c for c in range(C) if c != neutral_index and pos[c] > 0]
+    base = full.index(((0.0, 1.0), (0.0, 0.0)))
     # admissible: a false-alarm rate (on the class's negative time) within max_false_rate, or no
     # worse than the untouched detector's
-    limit = np.maximum(max_false_rate, fp[grid.index((0.0, 1.0))] / np.maximum(neg, 1)) + 1e-12
+    limit = np.maximum(max_false_rate, fp[base] / np.maximum(neg, 1)) + 1e-12
     cst = cost(tp, fp) + np.where(fp / np.maximum(neg, 1) > limit, 1e6, 0.0)
-    base = grid.index((0.0, 1.0))
     pick = np.full(C, base)
     for c in targets:
-        pick[c] = int(np.argmin(cst[:, c] + 1e-9 * np.abs(np.arange(len(grid)) - base)))
+        pick[c] = int(np.argmin(cst[:, c] + 1e-9 * np.abs(np.arange(len(full)) - base)))
     if neutral_index >= 0:  # the neutral class: the setting best for the gestures together
         pick[neutral_index] = int(np.argmin(cst[:, targets].sum(axis=1)))
     # the per-class picks were measured with the other classes at the same grid point: run every
     # combination (each class at its pick or untouched) and keep the best admissible one
     members = targets + ([neutral_index] if neutral_index >= 0 else [])
-    n = len(members)
-    if n <= 6:
-        combos = np.array([[(m >> i) & 1 for i in range(n)] for m in range(2 ** n)], dtype=bool)
+    m = len(members)
+    if m <= 6:
+        combos = np.array([[(b >> i) & 1 for i in range(m)] for b in range(2 ** m)], dtype=bool)
     else:  # many classes: none, all, each alone and all but each
-        eye = np.eye(n, dtype=bool)
-        combos = np.concatenate([np.zeros((1, n), bool), np.ones((1, n), bool), eye, ~eye])
+        eye = np.eye(m, dtype=bool)
+        combos = np.concatenate([np.zeros((1, m), bool), np.ones((1, m), bool), eye, ~eye])
     chosen = np.tile(np.full(C, base), (len(combos), 1))
     for i, c in enumerate(members):
         chosen[combos[:, i], c] = pick[c]
-    cand_shift = shift[chosen, np.arange(C)]
-    cand_theta = theta[chosen, np.arange(C)]
-    tp2, fp2, _, _ = _coverage(streams, cand_shift, cand_theta, wait, neutral_index, cancelled)
-    total = (cost(tp2, fp2) + np.where(fp2 / np.maximum(neg, 1) > limit, 1e6, 0.0))[:, targets].sum(axis=1)
+    g_of = np.array([grid.index(full[k][0]) for k in range(len(full))])
+    cand_shift = shift[g_of[chosen], np.arange(C)]
+    cand_theta = theta[g_of[chosen], np.arange(C)]
+    # a class's widening changes only its own coverage: given each combination's state machine,
+    # every class takes its best admissible widening
+    n2 = len(combos)
+    runs2 = _run_settings(streams, cand_shift, cand_theta, wait, neutral_index, cancelled)
+    per_width = []
+    for lead, tail in widths:
+        tp2, fp2, _, _ = _cover(runs2, n2, C, np.full((n2, C), lead), np.full((n2, C), tail))
+        per_width.append(cost(tp2, fp2) + np.where(fp2 / np.maximum(neg, 1) > limit, 1e6, 0.0))
+    per_width = np.stack(per_width)  # (widths, combos, C); widths[0] is no widening
+    best_w = np.argmin(per_width - 1e-9 * (np.arange(len(widths)) == 0)[:, None, None], axis=0)
+    best = np.take_along_axis(per_width, best_w[None], axis=0)[0]
+    total = best[:, targets].sum(axis=1)
     total[0] = min(total[0], 1e5)  # the untouched detector is always admissible
     k = int(np.argmin(total))
     out_theta = np.where(finite, cand_theta[k], thresholds)
-    return cand_shift[k], out_theta
+    ext = np.array([widths[w] for w in best_w[k]], dtype=np.float64)
+    if neutral_index >= 0:
+        ext[neutral_index] = 0.0  # never emitted
+    return cand_shift[k], out_theta, ext

@@ -100,7 +100,8 @@ def save_model(model: GestureModel, directory: str | os.PathLike) -> Path:
               "W": est.W_.astype(np.float32), "b": np.asarray(est.b_, np.float64),
               "V": est.V_.astype(np.float32), "c": np.asarray(est.c_, np.float64),
               "thresholds": np.asarray(est.thresholds_, np.float64),
-              "Wr": np.asarray(est.Wr_, np.float64), "br": np.asarray(est.br_, np.float64)}
+              "Wr": np.asarray(est.Wr_, np.float64), "br": np.asarray(est.br_, np.float64),
+              "extend": np.asarray(getattr(est, "extend_", np.zeros((len(est.classes_), 2))), np.float64)}
     state = {"classes": [str(c) for c in est.classes_], "lr_classes": [str(c) for c in est.lr_classes_],
              "dim": int(est.dim_), "negative_wait": int(est.negative_wait_),
              "neutral_index": int(est.neutral_index_), "hist_scale": float(est.hist_scale_),
@@ -191,6 +192,10 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
     if cent.ndim != 2 or cent.shape[1] != feat or cent.shape[0] < 1:
         _fail(npz, f"centres: expected shape (K, {feat}), got {cent.shape}")
     K = cent.shape[0]
+    if "extend" in arrays:  # models written before event widening have none: no widening
+        a = arrays["extend"]
+        if a.dtype.kind not in "fi" or not np.isfinite(a).all() or a.shape != (C, 2) or (a < 0).any():
+            _fail(npz, f"extend: expected ({C}, 2) non-negative finite numbers, got shape {a.shape}")
     expect = {"rms": (4,), "W": (C, K), "b": (C,), "V": (L, K), "c": (L,), "thresholds": (C,), "Wr": (C, K),
               "br": (C,)}
     for k, shp in expect.items():
@@ -212,6 +217,7 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
     est.thresholds_ = arrays["thresholds"].astype(np.float64)
     est.Wr_ = arrays["Wr"].astype(np.float64)
     est.br_ = arrays["br"].astype(np.float64)
+    est.extend_ = arrays["extend"].astype(np.float64) if "extend" in arrays else np.zeros((C, 2))
     est.rec_scale_ = rec_scale
     est.negative_wait_ = wait
     est.neutral_index_ = neutral_index

@@ -21,6 +21,10 @@ threshold ("armed") and for how many frames the score has been negative since.
   once the score has been negative ``negative_wait`` frames (or the run collapses, or the track
   ends), with ``end`` extended to the run's peak — the end of the gesture;
 * a detection resets every class of that person; the neutral class resets them without an event;
+* the run of frames that scored a gesture is its most typical stretch, not all of it (the frames
+  where the arm rises and falls look like standing still); each class widens its event by learned
+  fractions of the run's length (``extend``, see :func:`~.estimator.tune_detector`): backwards
+  at once, forwards by holding the event until that frame has been seen;
 * the probability is the logistic model on the detected segment's histogram, kept as cumulative
   sums so the segment's mean needs no history.
 
@@ -40,7 +44,7 @@ from .descriptor import (_KERNELS, HIP, N_ANGLES, NECK, _NOT_HIP, _POS_JOINTS, _
                          _scale_candidate, _wrap, block_slices, canonical_coords, weight_vector)
 from .joints import get_joint_set
 
-__all__ = ["Detection", "DetectionCore", "OnlineDetector"]
+__all__ = ["Detection", "DetectionCore", "OnlineDetector", "widen"]
 
 _NAN = np.float64(np.nan)  # a float64 scalar: np.where(mask, float32 array, _NAN) gives float64
 
@@ -110,6 +114,12 @@ class Detection:
 
 
 
+def widen(start: int, end: int, lead: float, tail: float) -> tuple[int, int]:
+    """An event's frames ``[start, end)`` widened by ``lead`` / ``tail`` times its length."""
+    n = end - start
+    return start - int(lead * n + 0.5), end + int(tail * n + 0.5)
+
+
 class DetectionCore:
     """The per-(slot, class) Kadane state machine. Events are tuples
     ``(slot, class, start, end, emitted, score, probability)``.
@@ -120,7 +130,7 @@ class DetectionCore:
     no class crossing its threshold (most frames) only moves its running sums."""
 
     def __init__(self, thresholds, lr_bias, lr_index, wait: int, fire_at_crossing: bool,
-                 neutral_index: int = -1, emit_neutral: bool = False, capacity: int = 8):
+                 neutral_index: int = -1, emit_neutral: bool = False, capacity: int = 8, extend=None):
         self.theta = np.asarray(thresholds, dtype=np.float64)
         self.C = len(self.theta)
         self._theta = self.theta.tolist()
@@ -132,6 +142,11 @@ class DetectionCore:
         self.fire_at_crossing = bool(fire_at_crossing)
         self.neutral_index = int(neutral_index)
         self.emit_neutral = emit_neutral
+        ext = np.zeros((self.C, 2)) if extend is None else np.asarray(extend, dtype=np.float64)
+        if ext.shape != (self.C, 2) or not np.isfinite(ext).all() or (ext < 0).any():
+            raise ValueError(f"extend must be ({self.C}, 2) non-negative fractions, got {ext.shape}")
+        self._lead, self._tail = ext[:, 0].tolist(), ext[:, 1].tolist()
+        self._pending: dict = {}  # slot -> events widened past the frames seen so far, oldest first
         # after an event, its class may not re-arm until its score has been negative for
         # hold_frames consecutive frames
         self.hold_frames = max(3, self.wait)
@@ -144,6 +159,7 @@ class DetectionCore:
         self.armed: list = []
         self.neg: list = []    # consecutive negative scores since the peak
         self.hold: list = []   # -1: not holding, else the count of negative scores so far
+        self.first: list = []  # the slot's first frame id (no event starts before it)
         self.cum: list = []    # cumulative probability terms | number of steps
         self.snapS: list = []  # cum just before the run started, per class
         self.snapE: list = []  # cum at the peak, per class
@@ -155,12 +171,12 @@ class DetectionCore:
     def from_estimator(cls, est, capacity: int = 8, emit_neutral: bool = False) -> "DetectionCore":
         lr_index = [list(est.lr_classes_).index(c) for c in est.classes_]
         return cls(est.thresholds_, est.c_, lr_index, est.negative_wait_, est.negative_wait_ <= 0,
-                   est.neutral_index_, emit_neutral, capacity)
+                   est.neutral_index_, emit_neutral, capacity, getattr(est, "extend_", None))
 
     def grow(self, cap: int):
         n = self.capacity
         for _ in range(max(0, cap - n)):
-            for name in ("R", "S", "Rmax", "E", "armed", "neg", "hold", "cum", "snapS", "snapE", "_held"):
+            for name in ("R", "S", "Rmax", "E", "armed", "neg", "hold", "first", "cum", "snapS", "snapE", "_held"):
                 getattr(self, name).append(None)
         self.capacity = max(cap, n)
         self.reset_slots(range(n, self.capacity))
@@ -176,6 +192,8 @@ class DetectionCore:
             self.armed[s] = [False] * C
             self.neg[s] = [0] * C
             self.hold[s] = [-1] * C
+            self.first[s] = None
+            self._pending.pop(s, None)
             self.cum[s] = list(z)
             self.snapS[s] = [z] * C
             self.snapE[s] = [z] * C
@@ -189,8 +207,27 @@ class DetectionCore:
         z = z - z.max()
         p = np.exp(z)
         prob = float(p[self.lr_index[c]] / p.sum())
-        return (int(slot), int(c), int(self.S[slot][c]), int(self.E[slot][c]) + 1, int(emitted),
+        a, b = widen(int(self.S[slot][c]), int(self.E[slot][c]) + 1, self._lead[c], self._tail[c])
+        first = self.first[slot]
+        return (int(slot), int(c), a if first is None else max(a, first), b, int(emitted),
                 float(self.Rmax[slot][c]), prob)
+
+    def _emit(self, event: tuple, events: list, fid: int, emitted):
+        """Emit ``event`` now if its end has been seen (descriptor frame ``fid``), else hold it."""
+        if event[3] - 1 <= fid:
+            events.append(event[:4] + (int(emitted),) + event[5:])
+        else:
+            self._pending.setdefault(event[0], []).append(event)
+
+    def _release(self, slot: int, fid: int, emitted, events: list, last: bool = False):
+        """Emit the held events of ``slot`` whose end frame has been reached (all of them, ``last``,
+        with their end cut to the slot's last frame)."""
+        held = self._pending[slot]
+        while held and (last or held[0][3] - 1 <= fid):
+            e = held.pop(0)
+            events.append(e[:3] + (min(e[3], fid + 1), int(emitted)) + e[5:])
+        if not held:
+            del self._pending[slot]
 
     def _clear(self, slot):
         C = self.C
@@ -216,7 +253,12 @@ class DetectionCore:
         theta = self._theta
         hf = self.hold_frames
         Rs, cums = self.R, self.cum
+        pending, first = self._pending, self.first
         for slot, fid, srow, crow in zip(slot_list, fids, srows, crows):
+            if first[slot] is None:
+                first[slot] = int(fid)
+            if pending and slot in pending:
+                self._release(slot, int(fid), emitted, events)
             if bias is not None:
                 srow = list(map(add, srow, bias))
             R = Rs[slot]
@@ -314,21 +356,25 @@ class DetectionCore:
         ratios = [Rmax[c] / den[c] for c in cs]
         c = cs[ratios.index(max(ratios))]
         if c != ni or self.emit_neutral:
-            events.append(self._event(slot, c, emitted))
+            self._emit(self._event(slot, c, emitted), events, fid, emitted)
         self._clear(slot)
         self.hold[slot][c] = 0
 
     def finish(self, slot: int, emitted) -> list:
-        """End of a track: emit the best armed class (if any) and clear the slot."""
+        """End of a track (``emitted`` its last frame): emit the held events and the best armed
+        class (if any), ends cut to the last frame, and clear the slot."""
         slot = int(slot)
         armed = self.armed[slot]
         events = []
+        if self._pending and slot in self._pending:
+            self._release(slot, int(emitted), emitted, events, last=True)
         if any(armed):
             cs = [c for c in range(self.C) if armed[c]]
             ratios = [self.Rmax[slot][c] / self._ratio_den[c] for c in cs]
             c = cs[ratios.index(max(ratios))]
             if c != self.neutral_index or self.emit_neutral:
-                events.append(self._event(slot, c, emitted))
+                e = self._event(slot, c, emitted)
+                events.append(e[:3] + (min(e[3], int(emitted) + 1),) + e[4:])
         self.reset_slots([slot])
         return events
 

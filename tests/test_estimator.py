@@ -142,8 +142,8 @@ def test_tune_detector_covers_whole_segments():
     s, truth, seg = _edge_stream()
     streams = [(s, truth, seg)]
     th = learn_thresholds(streams, 1, 3.0)
-    shift, th2 = tune_detector(streams, th, 3.0, wait=3)
-    assert shift[0] > 0 and np.isfinite(th2).all()
+    shift, th2, ext = tune_detector(streams, th, 3.0, wait=3, lead_steps=(0.0,), tail_steps=(0.0,))
+    assert shift[0] > 0 and np.isfinite(th2).all() and (ext == 0).all()
     tp0, fp0, pos, neg = _coverage(streams, np.zeros((1, 1)), th[None], 3, -1)
     tp1, fp1, _, _ = _coverage(streams, shift[None], th2[None], 3, -1)
     assert tp1[0, 0] > tp0[0, 0] and tp1[0, 0] / pos[0] > 0.9   # the edges are covered now
@@ -161,14 +161,60 @@ def test_tune_detector_never_worse_than_untouched(n_classes):
         rng.normal(0, 1.0, (len(truth), n_classes))
     streams = [(s, truth, seg)]
     th = learn_thresholds(streams, n_classes, 3.0)
-    shift, th2 = tune_detector(streams, th, 3.0, wait=3)
-    assert shift.shape == th2.shape == (n_classes,)
+    shift, th2, ext = tune_detector(streams, th, 3.0, wait=3)
+    assert shift.shape == th2.shape == (n_classes,) and ext.shape == (n_classes, 2)
     present = [c for c in range(n_classes) if (truth == c).any()]
 
-    def cost(sh, t):
-        tp, fp, pos, neg = _coverage(streams, sh[None], t[None], 3, -1)
+    def cost(sh, t, e=np.zeros((n_classes, 2))):
+        tp, fp, pos, neg = _coverage(streams, sh[None], t[None], 3, -1, lead=e[None, :, 0], tail=e[None, :, 1])
         return float((3.0 * (1 - tp / pos) + fp / neg)[0, present].sum())
-    assert cost(shift, th2) <= cost(np.zeros(n_classes), th) + 1e-9
+    assert cost(shift, th2, ext) <= cost(np.zeros(n_classes), th) + 1e-9
+
+
+def test_tune_detector_widens_events_to_the_gesture():
+    from gesturelets.recognition.estimator import _coverage, tune_detector
+
+    # the middle half of each gesture scores; a shift cannot help (the edges score far below zero)
+    one = [-1] * 30 + [0] * 20
+    truth = np.array(one * 6 + [-1] * 30)
+    seg = np.cumsum(np.r_[0, np.diff(truth) != 0])
+    s = np.full(len(truth), -2.0)
+    s[truth == 0] = np.tile(np.r_[[-3.0] * 5, [1.0] * 10, [-3.0] * 5], 6)
+    streams = [(s[:, None], truth, seg)]
+    th = learn_thresholds(streams, 1, 3.0)
+    shift, th2, ext = tune_detector(streams, th, 3.0, wait=3, shift_steps=(0.0,))
+    assert ext[0, 0] > 0 and ext[0, 1] > 0
+    tp0, _, pos, _ = _coverage(streams, np.zeros((1, 1)), th[None], 3, -1)
+    tp1, fp1, _, _ = _coverage(streams, shift[None], th2[None], 3, -1, lead=ext[None, :, 0], tail=ext[None, :, 1])
+    assert tp0[0, 0] / pos[0] == pytest.approx(0.5) and tp1[0, 0] / pos[0] >= 0.9 and fp1[0, 0] == 0
+
+
+def test_widen_and_held_events():
+    from gesturelets.recognition.online import DetectionCore, widen
+
+    assert widen(10, 20, 0.5, 0.25) == (5, 23) and widen(10, 20, 0.0, 0.0) == (10, 20)
+    core = DetectionCore([2.0], np.zeros(1), np.zeros(1, dtype=np.int64), 2, False, extend=[[0.5, 1.0]])
+    scores = [-1.0] * 10 + [1.0] * 4 + [-1.0] * 20
+    out = []
+    for t, v in enumerate(scores):
+        for e in core.step(np.array([0]), np.array([t]), np.array([[v]]), np.zeros((1, 1)), t + 2):
+            out.append((t, e))
+    # the run 10..13 fired at frame 15 (two negative scores); widened to 8..18, held until frame 17
+    assert [(t, e[2], e[3], e[4]) for t, e in out] == [(17, 8, 18, 19)]
+    with pytest.raises(ValueError, match="extend"):
+        DetectionCore([2.0], np.zeros(1), np.zeros(1, dtype=np.int64), 2, False, extend=[[-1.0, 0.0]])
+
+
+def test_held_event_cut_at_track_end():
+    from gesturelets.recognition.online import DetectionCore
+
+    core = DetectionCore([2.0], np.zeros(1), np.zeros(1, dtype=np.int64), 2, False, extend=[[0.0, 3.0]])
+    events = []
+    for t, v in enumerate([1.0] * 4 + [-1.0] * 3):
+        events += core.step(np.array([0]), np.array([t]), np.array([[v]]), np.zeros((1, 1)), t)
+    assert events == []  # fired at frame 5, widened to frame 16: held
+    events += core.finish(0, 6)
+    assert [(e[2], e[3], e[4]) for e in events] == [(0, 7, 6)]
 
 
 def test_events_tuning_keeps_svm_bias(data):

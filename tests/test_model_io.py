@@ -41,9 +41,25 @@ def test_round_trip(model, saved):
     a, b = model.estimator, m2.estimator
     np.testing.assert_allclose(a.decision_function([x]), b.decision_function([x]), rtol=1e-5)
     np.testing.assert_allclose(a.thresholds_, b.thresholds_)
+    np.testing.assert_allclose(a.extend_, b.extend_)
     assert [d.to_dict() for d in a.detect(x)] == [d.to_dict() for d in b.detect(x)]
     with np.load(saved / "arrays.npz", allow_pickle=False) as z:
-        assert set(z.files) == {"centres", "rms", "W", "b", "V", "c", "thresholds", "Wr", "br"}
+        assert set(z.files) == {"centres", "rms", "W", "b", "V", "c", "thresholds", "Wr", "br", "extend"}
+
+
+def test_model_without_widening_still_loads(saved, tmp_path):
+    # folders written before events were widened carry no "extend" array: no widening
+    import shutil
+    d = tmp_path / "old"
+    shutil.copytree(saved, d)
+    with np.load(d / "arrays.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "extend"}
+    np.savez_compressed(d / "arrays.npz", **arrays)
+    assert (load_model(d).estimator.extend_ == 0).all()
+    arrays["extend"] = -np.ones((len(load_model(saved).labels), 2))
+    np.savez_compressed(d / "arrays.npz", **arrays)
+    with pytest.raises(ModelFormatError, match="extend"):
+        load_model(d)
 
 
 def test_archive_round_trip(saved, tmp_path):

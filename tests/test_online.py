@@ -30,16 +30,20 @@ def _key(d):
     return (d.track, d.label, d.start, d.end, d.emitted)
 
 
-@pytest.mark.parametrize("variant", ["neutral", "vanilla", "generated"])
-def test_online_equals_offline(model, stream, variant):
+@pytest.mark.parametrize("variant,widen", [("neutral", False), ("vanilla", False), ("generated", False),
+                                           ("neutral", True), ("generated", True)])
+def test_online_equals_offline(model, stream, variant, widen):
     m = model
-    if variant != "neutral":  # same codebook/weights, different state machine
+    if variant != "neutral" or widen:  # same codebook/weights, different state machine
         m = BagOfGesturelets(**{**model.get_params(), "variant": variant})
         for k, v in vars(model).items():
             if k.endswith("_") and not k.startswith("__"):
                 setattr(m, k, v)
-        m.negative_wait_ = 0 if variant == "vanilla" else 5
-        m.neutral_index_ = -1
+        if variant != "neutral":
+            m.negative_wait_ = 0 if variant == "vanilla" else 5
+            m.neutral_index_ = -1
+        if widen:  # events widened well past the frames that fired them: held until seen
+            m.extend_ = np.tile([0.5, 0.8], (len(m.classes_), 1))
     # two tracks: the stream, and a shifted copy starting later, with dropped joints
     b = stream[40:].copy()
     rng = np.random.default_rng(1)
@@ -57,6 +61,10 @@ def test_online_equals_offline(model, stream, variant):
     online += det.flush()
     assert len(offline) > 0
     assert sorted(map(_key, online)) == sorted(map(_key, offline))
+    if widen:
+        plain = {(d.track, d.label, d.start, d.end) for d in model.detect(stream)}
+        assert plain and any(d.start < a for d in online for (t, l, a, b) in plain if t == d.track == 0
+                             and l == d.label and a < d.end and d.start < b)
     by = {_key(d): d for d in offline}
     for d in online:
         assert d.score == pytest.approx(by[_key(d)].score, rel=1e-6)
