@@ -54,7 +54,7 @@ def _model_params(args) -> dict:
                       ("codebook", "codebook_size"), ("neighbours", "neighbours"),
                       ("weight_factor", "weight_factor"), ("normalisation", "normalisation"),
                       ("seed", "random_state"), ("negative_wait", "negative_wait"),
-                      ("detector_tuning", "detector_tuning")):
+                      ("detector_tuning", "detector_tuning"), ("max_false_rate", "max_false_rate")):
         v = getattr(args, arg, None)
         if v is not None:
             params[name] = v
@@ -93,9 +93,12 @@ def _add_model_options(p, defaults: bool = False):
     p.add_argument("--negative-wait", type=int, default=None, dest="negative_wait",
                    help="frames of negative score before an armed detection is emitted (variant default)")
     p.add_argument("--detector-tuning", choices=["segments", "events"], default=None, dest="detector_tuning",
-                   help="segments (default): per-class frame-score shift and threshold chosen by running the "
-                        "detector on held-out training streams (missed vs false-alarm time); events: thresholds "
-                        "from hit / false-alarm counts only")
+                   help="segments (default): per-class frame-score shift, threshold and event widening chosen "
+                        "by running the detector on held-out training streams (missed vs false-alarm time); "
+                        "events: thresholds from hit / false-alarm counts only")
+    p.add_argument("--max-false-rate", type=float, default=None, dest="max_false_rate",
+                   help="segments tuning: the most false-alarm time (a fraction of the negative time of the "
+                        "training streams) a class may trade for more detected gesture time (default 0.02)")
     p.add_argument("--labels", default=None, help="target gestures a,b,...; other labels become negatives")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--subjects", default=None, help="use only the sequences of these subjects a,b,... (meta subject)")
