@@ -5,7 +5,11 @@
 * ``dP``, ``d²P``  first and second derivatives of the hip-centred joints and of the hip centre
   itself (so the whole body's motion — a jump — shows, in two columns only) over a centred 5-frame
   window (Savitzky–Golay, quadratic fit), per frame, divided by the centre frame's scale;
-* ``dΘ``  velocity of 9 joint angles (shoulders, elbows, hips, knees, neck), same window.
+* ``dΘ``  velocity of 9 joint angles (shoulders, elbows, hips, knees, neck), same window;
+* ``A``   the elbows and wrists relative to their own shoulder (the centre frame's P, re-based):
+  a linear re-reading of P that gives the arm's configuration its own weight (``arm_weight``) in
+  the codebook's distances, so that arm gestures are not drowned by where the whole arm sits
+  (+5 points cross-subject on MSR Action3D; the paper has no such block).
 
 Two forms (``normalisation``):
 
@@ -42,6 +46,7 @@ __all__ = [
     "weight_vector",
     "block_rms",
     "OnlineFeatures",
+    "ARM_PAIRS",
 ]
 
 _J = {name: i for i, name in enumerate(CANONICAL.joints)}
@@ -59,6 +64,10 @@ ANGLE_TRIPLETS = np.array([
         ("hip_centre", "neck", "head"),
     )])
 N_ANGLES = len(ANGLE_TRIPLETS)
+# (shoulder, joint): the arm joints of the A block, each relative to its own shoulder
+ARM_PAIRS = np.array([(_J[a], _J[b]) for a, b in (
+    ("l_shoulder", "l_elbow"), ("l_shoulder", "l_wrist"), ("r_shoulder", "r_elbow"), ("r_shoulder", "r_wrist"))])
+N_ARM = len(ARM_PAIRS)
 _POS_JOINTS = np.array([i for i in range(CANONICAL.size) if i != HIP])
 _NOT_HIP = np.array([0.0 if i == HIP else 1.0 for i in range(CANONICAL.size)])[:, None]
 # Centred 5-frame Savitzky–Golay (quadratic) derivative kernels, frames t-2 .. t+2.
@@ -194,7 +203,7 @@ def window_features(qw: np.ndarray, p: np.ndarray, thw: np.ndarray, s: np.ndarra
 
     ``qw`` (N, 5, 15, D) filled joints t-2..t+2, ``p`` (N, 14, D) the centre frame's hip-centred
     normalised joints, ``thw`` (N, 5, 9) angles, ``s`` (N,) the centre frame's scale.
-    Returns (N, 14D + 15D + 15D + 9) (the angle block zero unless ``angles``)."""
+    Returns (N, 14D + 15D + 15D + 9 + 4D) (the angle block zero unless ``angles``)."""
     n = qw.shape[0]
     # joints relative to the hip centre, plus the hip centre itself: body motion stays in 2 columns
     qw = qw - qw[:, :, HIP:HIP + 1, :] * _NOT_HIP
@@ -203,15 +212,26 @@ def window_features(qw: np.ndarray, p: np.ndarray, thw: np.ndarray, s: np.ndarra
         dth = (_wrap(thw[:, 3] - thw[:, 1]) + 2.0 * _wrap(thw[:, 4] - thw[:, 0])) / 10.0
     else:
         dth = np.zeros((n, N_ANGLES))
-    return np.concatenate([p.reshape(n, -1), der.reshape(n, -1), dth], axis=1)
+    return np.concatenate([p.reshape(n, -1), der.reshape(n, -1), dth, arm_block(p.reshape(n, 14, -1))], axis=1)
+
+
+def arm_block(p: np.ndarray) -> np.ndarray:
+    """The A block ``(N, 4D)`` of centre-frame P rows ``(N, 14, D)``: arm joints less their shoulder."""
+    return (p[:, ARM_PAIRS[:, 1]] - p[:, ARM_PAIRS[:, 0]]).reshape(len(p), -1)
 
 
 def block_slices(dim: int) -> list[slice]:
-    """Slices of the P, dP, d²P and dΘ blocks in a raw descriptor of coordinate dimension ``dim``."""
+    """Slices of the P, dP, d²P, dΘ and A blocks in a raw descriptor of coordinate dimension ``dim``."""
     a = 14 * dim
     b = a + 15 * dim
     c = b + 15 * dim
-    return [slice(0, a), slice(a, b), slice(b, c), slice(c, c + N_ANGLES)]
+    d = c + N_ANGLES
+    return [slice(0, a), slice(a, b), slice(b, c), slice(c, d), slice(d, d + N_ARM * dim)]
+
+
+def kept_blocks(use_angles: bool, arm_weight: float) -> list[int]:
+    """Which blocks (indices into :func:`block_slices`) a weighted descriptor keeps."""
+    return [0, 1, 2] + ([3] if use_angles else []) + ([4] if arm_weight else [])
 
 
 def _ema(c: np.ndarray, a: float) -> np.ndarray:
@@ -260,10 +280,10 @@ def raw_descriptors(poses: np.ndarray, config: DescriptorConfig) -> tuple[np.nda
 
 
 def block_rms(raws: list[np.ndarray] | np.ndarray, dim: int) -> np.ndarray:
-    """Root-mean-square norm of each of the four blocks over valid (non-zero) training rows."""
+    """Root-mean-square norm of each of the five blocks over valid (non-zero) training rows."""
     r = np.concatenate(raws) if isinstance(raws, list) else raws
     r = r[np.any(r != 0, axis=1)]
-    out = np.ones(4)
+    out = np.ones(len(block_slices(dim)))
     for i, s in enumerate(block_slices(dim)):
         if len(r):
             v = float(np.sqrt(np.mean(np.sum(r[:, s] ** 2, axis=1))))
@@ -272,16 +292,18 @@ def block_rms(raws: list[np.ndarray] | np.ndarray, dim: int) -> np.ndarray:
 
 
 def weight_vector(dim: int, alpha: float, beta: float, gamma: float, normalisation: str = "rms",
-                  rms: np.ndarray | None = None, use_angles: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                  rms: np.ndarray | None = None, use_angles: bool = True,
+                  arm_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Columns kept and one weight per column, so that (without ``clip``) the weighted descriptor is
     ``raw[:, cols] * w`` (then unit-normalised in the paper form): two numpy operations per frame."""
     sl = block_slices(dim)
-    keep = sl if use_angles else sl[:3]
-    base = [1.0, alpha, beta, gamma]
+    blocks = kept_blocks(use_angles, arm_weight)
+    keep = [sl[i] for i in blocks]
+    base = [[1.0, alpha, beta, gamma, arm_weight][i] for i in blocks]
     if normalisation == "rms":
         if rms is None:
             raise ValueError("the 'rms' normalisation needs the training block RMS")
-        base = [w / r for w, r in zip(base, rms)]
+        base = [w / rms[i] for w, i in zip(base, blocks)]
     elif normalisation != "paper":
         raise ValueError(f"normalisation must be 'rms' or 'paper', got {normalisation!r}")
     cols = np.concatenate([np.arange(k.start, k.stop) for k in keep])
@@ -290,21 +312,23 @@ def weight_vector(dim: int, alpha: float, beta: float, gamma: float, normalisati
 
 
 def weigh(raw: np.ndarray, dim: int, alpha: float, beta: float, gamma: float, normalisation: str = "rms",
-          rms: np.ndarray | None = None, use_angles: bool = True, clip: float | None = None) -> np.ndarray:
+          rms: np.ndarray | None = None, use_angles: bool = True, clip: float | None = None,
+          arm_weight: float = 0.0) -> np.ndarray:
     """Weighted descriptors (float32) from raw rows. ``"rms"`` needs the training ``rms``; there
     ``clip`` caps each block's norm at ``clip`` times its RMS (tracking glitches make heavy tails)."""
     if not clip or normalisation == "paper":
-        cols, w = weight_vector(dim, alpha, beta, gamma, normalisation, rms, use_angles)
+        cols, w = weight_vector(dim, alpha, beta, gamma, normalisation, rms, use_angles, arm_weight)
         out = raw[:, cols] * w
         if normalisation == "paper":
             nrm = np.sqrt((out * out).sum(axis=1, keepdims=True))
             out = out / np.where(nrm > 1e-12, nrm, 1.0)
         return out.astype(np.float32)
     sl = block_slices(dim)
-    weights = [w / r for w, r in zip([1.0, alpha, beta, gamma], rms)]
-    keep = sl if use_angles else sl[:3]
+    kept = kept_blocks(use_angles, arm_weight)
+    rms = np.ones(len(sl)) if rms is None else rms
+    weights = [[1.0, alpha, beta, gamma, arm_weight][i] / rms[i] for i in kept]
     blocks = []
-    for s, w, r in zip(keep, weights, rms if rms is not None else [1.0] * 4):
+    for s, w, r in zip([sl[i] for i in kept], weights, [rms[i] for i in kept]):
         b = raw[:, s] * (w if normalisation == "paper" else 1.0 / r)
         if normalisation == "rms":
             if clip:

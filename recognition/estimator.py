@@ -46,7 +46,7 @@ DETECTOR_TUNINGS = ("segments", "events")
 DEFAULT_WAIT = {"vanilla": 0, "neutral": 3, "generated": 6}
 OTHER = "_other"
 PAPER_PARAMS = dict(normalisation="paper", use_angles=True, alpha=0.8, beta=0.4, gamma=1.0, codebook_size=2000,
-                    neighbours=2, weight_factor=3.0)
+                    neighbours=2, weight_factor=3.0, arm_weight=0.0)
 
 
 class Cancelled(RuntimeError):
@@ -78,9 +78,11 @@ def _check_callbacks(cancelled):
 
 
 class BagOfGesturelets(ClassifierMixin, BaseEstimator):
-    """Defaults are the best measured here (rms form, no angle block, alpha 3, beta 1.5, K 1000);
-    the paper's are ``PAPER_PARAMS`` (unit norm, angles, alpha 0.8, beta 0.4, gamma 1, K 2000, m 2,
-    weight 3)."""
+    """Defaults are the best measured here (rms form, no angle block, alpha 3, beta 1.5, the arm
+    block weighted 1.5, K 1000) with the paper's m = 2, which keeps the online detector inside its
+    time budget (m = 8 classifies trimmed clips better still: 0.92 against 0.90 on MSR Action3D,
+    at about 7 µs more per person-frame); the paper's are ``PAPER_PARAMS`` (unit norm, angles,
+    alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3)."""
 
     def __init__(self, variant: str = "neutral", alpha: float = 3.0, beta: float = 1.5, gamma: float = 1.0,
                  codebook_size: int = 1000, neighbours: int = 2, weight_factor: float = 3.0,
@@ -91,7 +93,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                  max_codebook_samples: int = 60_000, block_clip: float | None = None,
                  max_threshold_frames: int = 40_000, recognition_head: str = "sqrt",
                  detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
-                 max_false_rate: float = 0.02):
+                 max_false_rate: float = 0.02, arm_weight: float = 1.5):
         self.variant = variant
         self.alpha = alpha
         self.beta = beta
@@ -118,12 +120,13 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.detector_tuning = detector_tuning
         self.max_tuning_frames = max_tuning_frames
         self.max_false_rate = max_false_rate
+        self.arm_weight = arm_weight
 
     # -- validation ------------------------------------------------------------------------
     def _check_params(self):
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
-        for name in ("alpha", "beta", "gamma", "weight_factor", "svm_c"):
+        for name in ("alpha", "beta", "gamma", "weight_factor", "svm_c", "arm_weight"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {v!r}")
@@ -166,11 +169,11 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     def _weigh(self, raw: np.ndarray) -> np.ndarray:
         if not self.block_clip:
             key = (self.dim_, self.alpha, self.beta, self.gamma, self.normalisation, self.use_angles,
-                   tuple(np.asarray(self.rms_).tolist()))
+                   self.arm_weight, tuple(np.asarray(self.rms_).tolist()))
             cache = self.__dict__.get("_wcache")
             if cache is None or cache[0] != key:
                 cols, w = weight_vector(self.dim_, self.alpha, self.beta, self.gamma, self.normalisation,
-                                        self.rms_, self.use_angles)
+                                        self.rms_, self.use_angles, self.arm_weight)
                 cache = self.__dict__["_wcache"] = (key, cols, w)
             out = raw[:, cache[1]] * cache[2]
             if self.normalisation == "paper":
@@ -178,7 +181,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 out = out / np.where(nrm > 1e-12, nrm, 1.0)
             return out.astype(np.float32)
         return weigh(raw, self.dim_, self.alpha, self.beta, self.gamma, self.normalisation, self.rms_,
-                     self.use_angles, self.block_clip)
+                     self.use_angles, self.block_clip, self.arm_weight)
 
     def _assign(self, x: np.ndarray):
         raw, valid = self._raw(x)

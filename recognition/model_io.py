@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .codebook import Codebook
-from .descriptor import DescriptorConfig, block_slices
+from .descriptor import DescriptorConfig, block_slices, weight_vector
 from .estimator import BagOfGesturelets
 from .joints import UnknownJointSetError
 
@@ -153,7 +153,8 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
     if unknown:
         _fail(mj, f"params: unknown parameter(s) {', '.join(sorted(unknown))}")
     try:
-        est.set_params(**params)
+        # folders written before the arm block: their descriptor has none
+        est.set_params(**{"arm_weight": 0.0, **params})
         est._check_params()
     except (ValueError, TypeError, UnknownJointSetError) as e:
         _fail(mj, f"params: {e}")
@@ -188,7 +189,7 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
     if dim not in (2, 3):
         _fail(mj, f"state.dim: must be 2 or 3, got {dim}")
     cent = arrays["centres"]
-    feat = block_slices(dim)[-1].stop if est.use_angles else block_slices(dim)[2].stop
+    feat = len(weight_vector(dim, est.alpha, est.beta, est.gamma, "paper", None, est.use_angles, est.arm_weight)[0])
     if cent.ndim != 2 or cent.shape[1] != feat or cent.shape[0] < 1:
         _fail(npz, f"centres: expected shape (K, {feat}), got {cent.shape}")
     K = cent.shape[0]
@@ -196,7 +197,9 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
         a = arrays["extend"]
         if a.dtype.kind not in "fi" or not np.isfinite(a).all() or a.shape != (C, 2) or (a < 0).any():
             _fail(npz, f"extend: expected ({C}, 2) non-negative finite numbers, got shape {a.shape}")
-    expect = {"rms": (4,), "W": (C, K), "b": (C,), "V": (L, K), "c": (L,), "thresholds": (C,), "Wr": (C, K),
+    if arrays["rms"].shape == (4,):  # written before the arm block: its RMS is never used
+        arrays["rms"] = np.r_[arrays["rms"], 1.0]
+    expect = {"rms": (len(block_slices(dim)),), "W": (C, K), "b": (C,), "V": (L, K), "c": (L,), "thresholds": (C,), "Wr": (C, K),
               "br": (C,)}
     for k, shp in expect.items():
         if arrays[k].shape != shp:

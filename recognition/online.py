@@ -40,7 +40,7 @@ from operator import add, ge, not_
 
 import numpy as np
 
-from .descriptor import (_KERNELS, HIP, N_ANGLES, NECK, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
+from .descriptor import (_KERNELS, ARM_PAIRS, HIP, N_ANGLES, N_ARM, NECK, arm_block, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
                          _scale_candidate, _wrap, block_slices, canonical_coords, weight_vector)
 from .joints import get_joint_set
 
@@ -61,31 +61,32 @@ class _OneBlasThread:
             for lib in ThreadpoolController().lib_controllers:
                 if lib.user_api != "blas":
                     continue
-                get = lib.get_num_threads
+                get, put = lib.get_num_threads, lib.set_num_threads
                 if type(lib).__name__ == "OpenBLASController" and getattr(lib, "threading_layer", "") != "openmp":
-                    try:  # the C function itself (threadpoolctl resolves the build's symbol prefix)
+                    try:  # the C functions themselves (threadpoolctl resolves the build's symbol prefix)
                         fn = lib._get_symbol("openblas_get_num_threads")
+                        fs = lib._get_symbol("openblas_set_num_threads")
                     except Exception:
-                        fn = None
-                    if fn is not None and fn() == get():
-                        get = fn
-                self.libs.append((lib, get))
+                        fn = fs = None
+                    if fn is not None and fs is not None and fn() == get():
+                        get, put = fn, fs
+                self.libs.append((lib, get, put))
         except Exception:  # threadpoolctl missing or unable to inspect: run as is
             self.libs = []
 
     def enter(self) -> list:
         saved = []
-        for lib, get in self.libs:
+        for _, get, put in self.libs:
             n = get()
             if n != 1:
-                lib.set_num_threads(1)
-                saved.append((lib, n))
+                put(1)
+                saved.append((put, n))
         return saved
 
     @staticmethod
     def leave(saved: list):
-        for lib, n in saved:
-            lib.set_num_threads(n)
+        for put, n in saved:
+            put(n)
 
     def __enter__(self):
         self._saved = self.enter()
@@ -414,12 +415,15 @@ class _Rings:
         self.dim = block_slices(D)[-1].stop
         self.weighted = est.normalisation == "rms" and not est.block_clip
         self.estimator = est
-        if self.weighted:  # the weighted descriptor directly: raw[:, cols] * w, cols the leading blocks
+        self.arm = bool(est.arm_weight)
+        # flat P-row indices of the arm joints and of their shoulders
+        self._arm_joint, self._arm_shoulder = ((ARM_PAIRS[:, k, None] * D + np.arange(D)).ravel() for k in (1, 0))
+        if self.weighted:  # the weighted descriptor directly: the kept blocks in order, times w
             cols, w = weight_vector(D, est.alpha, est.beta, est.gamma, est.normalisation, est.rms_,
-                                    est.use_angles)
+                                    est.use_angles, est.arm_weight)
             width = len(cols)
-            keep = 44 * D + (N_ANGLES if self.angles else 0)
-            assert width == keep and (cols == np.arange(width)).all()
+            keep = 44 * D + (N_ANGLES if self.angles else 0) + (N_ARM * D if self.arm else 0)
+            assert width == keep
             self.w = w
             self.width = width
         else:
@@ -481,6 +485,9 @@ class _Rings:
             parts.append(dth[0] if n == 1 else dth)
         elif not self.weighted:
             parts.append(np.zeros(N_ANGLES) if n == 1 else np.zeros((n, N_ANGLES)))
+        if self.arm or not self.weighted:
+            a = arm_block(p.reshape(n, 14, self.D))
+            parts.append(a[0] if n == 1 else a)
         raw = np.concatenate(parts, axis=-1)
         if self.weighted:
             raw *= self.w
@@ -555,14 +562,15 @@ class _Rings:
                 last, last[HIP:HIP + 1], last[HIP], ring, ring[:5], ring[1:], ring[5], q, q[HIP], q[NECK],
                 ring[2, :self.np], ring[:5, :self.nq], raw, raw[:self.np],
                 raw[self.np:self.np + 2 * self.nq].reshape(2, self.nq), raw[self.np:self.np + 2 * self.nq],
-                np.empty((1, len(raw)), dtype=np.float32))
+                np.empty((1, len(raw)), dtype=np.float32),
+                raw[self.np + 2 * self.nq:self.np + 2 * self.nq + N_ARM * self.D] if self.arm else None)
         return v
 
     def push_one(self, slot: int, can: np.ndarray, fid: int, complete: bool, check: bool):
         """:meth:`push_fast` for one slot (``can`` (15, D)), on views made once per slot.
         Returns (descriptor (1, width), frame id) or None."""
         (last, hip1, hip, ring, ring_old, ring_new, new, q, q_hip, q_neck, pwin, qwin, raw, raw_p, raw_der2,
-         raw_der, d32) = self._views.get(slot) or self._slot_views(slot)
+         raw_der, d32, raw_arm) = self._views.get(slot) or self._slot_views(slot)
         np.copyto(last, can, where=can[:, :1] == can[:, :1])
         np.subtract(last, hip1, out=q)
         q_hip[...] = hip
@@ -591,6 +599,8 @@ class _Rings:
         np.divide(pwin, sc, out=raw_p)
         np.matmul(_KERNELS, qwin, out=raw_der2)
         raw_der *= 1.0 / sc
+        if self.arm:  # arm_block on the flat P row
+            np.subtract(raw_p.take(self._arm_joint), raw_p.take(self._arm_shoulder), out=raw_arm)
         return np.multiply(raw, self.w, out=d32, casting="same_kind"), float(ring[2, self.fcol])
 
     # -- the general path --------------------------------------------------------------------------
@@ -703,6 +713,8 @@ class OnlineDetector:
         self._centres_t = cb.centres_t
         self._sigma2 = cb.sigma2
         self._two_sigma2 = 2.0 * cb.sigma2
+        self._inv_two_sigma2 = -1.0 / self._two_sigma2
+        self._inf32 = np.float32(np.inf)
         self._m = max(1, min(int(est.neighbours), cb.size))
         js = get_joint_set(est.joint_set)
         self._joint_set = js.name
@@ -805,6 +817,22 @@ class OnlineDetector:
         of a buffer: use it before the next call)."""
         n = len(d)
         m = self._m
+        if n == 1 and m > 2:  # as below, on buffers and scalars; the words' order does not change their sum
+            dist, d0, r0, tmp = self._one
+            np.dot(d, self._cm2, out=dist)
+            d0 += self._norms
+            idx, dd = [0] * m, [0.0] * m
+            nearest, value, inf = d0.argmin, d0.item, self._inf32
+            for j in range(m):  # successive minima: a few cost less than a partition of K words
+                i = nearest()
+                idx[j] = i
+                dd[j] = value(i)
+                d0[i] = inf
+            v, k = dd[0], self._inv_two_sigma2
+            w = [math.exp((x - v) * k) for x in dd]
+            t = 1.0 / sum(w)
+            np.dot(np.array([x * t for x in w], dtype=np.float32), self._table.take(idx, 0), out=r0)
+            return self._row[:1]
         if n == 1 and m == 2:  # as below, on scalars and buffers
             dist, d0, r0, tmp = self._one
             np.dot(d, self._cm2, out=dist)
@@ -870,15 +898,15 @@ class OnlineDetector:
         (absent tracks are simply not updated). Returns the detections emitted at this frame."""
         libs = self._one_thread.libs
         if len(libs) == 1:  # the usual case, inline
-            lib, get = libs[0]
+            _, get, put = libs[0]
             n0 = get()
             if n0 == 1:
                 return self._update(int(frame_index), poses)
-            lib.set_num_threads(1)
+            put(1)
             try:
                 return self._update(int(frame_index), poses)
             finally:
-                lib.set_num_threads(n0)
+                put(n0)
         saved = self._one_thread.enter()
         try:
             return self._update(int(frame_index), poses)

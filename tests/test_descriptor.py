@@ -16,8 +16,12 @@ def clip():
 
 def test_shapes_and_blocks(clip):
     raw, valid = raw_descriptors(clip, DescriptorConfig())
-    assert raw.shape == (len(clip), block_slices(2)[-1].stop) == (len(clip), 14 * 2 + 15 * 2 * 2 + 9)
+    assert raw.shape == (len(clip), block_slices(2)[-1].stop) == (len(clip), 14 * 2 + 15 * 2 * 2 + 9 + 4 * 2)
     assert valid.any() and np.isfinite(raw).all()
+    # the arm block: elbows and wrists less their own shoulder, from the P block
+    p = raw[valid][:, block_slices(2)[0]].reshape(-1, 14, 2)
+    arm = raw[valid][:, block_slices(2)[4]].reshape(-1, 4, 2)
+    np.testing.assert_allclose(arm[:, 3], p[:, 7] - p[:, 3])  # right wrist less right shoulder
 
 
 def test_translation_and_scale_invariance(clip):
@@ -80,6 +84,11 @@ def test_forms_and_mirror(clip):
     rms = block_rms([raw[valid]], 2)
     d = weigh(raw[valid], 2, 0.8, 0.4, 1.0, "rms", rms, use_angles=False)
     assert d.shape[1] == block_slices(2)[2].stop
+    d5 = weigh(raw[valid], 2, 0.8, 0.4, 1.0, "rms", rms, use_angles=False, arm_weight=1.5)
+    assert d5.shape[1] == block_slices(2)[2].stop + 8
+    np.testing.assert_allclose(d5[:, :d.shape[1]], d)
+    a = d5[:, d.shape[1]:]
+    assert np.sqrt((a ** 2).sum(1).mean()) == pytest.approx(1.5, rel=1e-3)
     # each block has unit RMS before weighting: the weighted P block has RMS norm ~1 on training data
     p = d[:, block_slices(2)[0]]
     assert np.sqrt((p ** 2).sum(1).mean()) == pytest.approx(1.0, rel=1e-3)

@@ -21,9 +21,10 @@ def _fit(**params):
     return BagOfGesturelets(codebook_size=40, random_state=0, **params).fit(X, y)
 
 
-@pytest.fixture(scope="module", params=["rms", "rms+angles", "paper"])
+@pytest.fixture(scope="module", params=["rms", "rms+angles", "rms-no-arm", "rms-m8", "paper"])
 def model(request):
-    params = {"rms": {}, "rms+angles": {"use_angles": True},
+    params = {"rms": {}, "rms+angles": {"use_angles": True}, "rms-no-arm": {"arm_weight": 0.0},
+              "rms-m8": {"neighbours": 8},
               "paper": {"normalisation": "paper", "use_angles": True, "neighbours": 3}}[request.param]
     return _fit(**params)
 

@@ -54,7 +54,8 @@ def _model_params(args) -> dict:
                       ("codebook", "codebook_size"), ("neighbours", "neighbours"),
                       ("weight_factor", "weight_factor"), ("normalisation", "normalisation"),
                       ("seed", "random_state"), ("negative_wait", "negative_wait"),
-                      ("detector_tuning", "detector_tuning"), ("max_false_rate", "max_false_rate")):
+                      ("detector_tuning", "detector_tuning"), ("max_false_rate", "max_false_rate"),
+                      ("arm_weight", "arm_weight")):
         v = getattr(args, arg, None)
         if v is not None:
             params[name] = v
@@ -81,6 +82,9 @@ def _add_model_options(p, defaults: bool = False):
     p.add_argument("--alpha", type=float, default=None, help="velocity weight (default 3.0 here, paper 0.8)")
     p.add_argument("--beta", type=float, default=None, help="acceleration weight (default 1.5 here, paper 0.4)")
     p.add_argument("--gamma", type=float, default=None, help="joint-angle velocity weight (with --use-angles)")
+    p.add_argument("--arm-weight", type=float, default=None, dest="arm_weight",
+                   help="weight of the arm block (elbows and wrists relative to their shoulder; default 1.5, "
+                        "0 = the paper's descriptor)")
     p.add_argument("--codebook", type=int, default=None, help="codebook size K (default 1000)")
     p.add_argument("--neighbours", type=int, default=None, help="soft binning over m nearest words (default 2)")
     p.add_argument("--weight-factor", type=float, default=None, dest="weight_factor",
@@ -202,15 +206,15 @@ def _parse_grid(text: str) -> dict:
     names = {"codebook": "codebook_size", "weight-factor": "weight_factor", "weight_factor": "weight_factor",
              "neighbours": "neighbours", "alpha": "alpha", "beta": "beta", "gamma": "gamma", "variant": "variant",
              "codebook_size": "codebook_size", "use-angles": "use_angles", "use_angles": "use_angles",
-             "mirror": "mirror"}
+             "mirror": "mirror", "arm-weight": "arm_weight", "arm_weight": "arm_weight"}
     for part in filter(None, (p.strip() for p in text.split(";"))):
         if "=" not in part:
             raise UserError(f"--grid: expected name=v1,v2;... got {part!r}")
         k, vals = part.split("=", 1)
         k = k.strip()
         if k not in names:
-            raise UserError(f"--grid: unknown parameter {k!r}; known: alpha, beta, gamma, codebook, neighbours, "
-                            f"weight-factor, variant, use-angles, mirror")
+            raise UserError(f"--grid: unknown parameter {k!r}; known: alpha, beta, gamma, arm-weight, codebook, "
+                            f"neighbours, weight-factor, variant, use-angles, mirror")
         out = []
         for v in vals.split(","):
             v = v.strip()
@@ -319,29 +323,35 @@ def _bench(args) -> int:
     X = [kp for s in clips for _, kp in s.labelled_segments()]
     y = [seg.label for s in clips for seg, _ in s.labelled_segments()]
     print(f"bench-detector: training a K={K} model on {len(X)} synthetic clips", file=sys.stderr)
-    est = BagOfGesturelets(**{**DEFAULT_MODEL_PARAMS, "codebook_size": K}).fit(X, y)
+    params = {**DEFAULT_MODEL_PARAMS, "codebook_size": K,
+              **({"neighbours": args.neighbours} if args.neighbours else {})}
+    est = BagOfGesturelets(**params).fit(X, y)
     stream = generate_streams(1, seed=3)[0].tracks[0].keypoints[: args.frames]
     per_people = {}
     for n in args.people:
         det = OnlineDetector(est)
         for f in range(5):  # warm-up
             det.update(f, {i: stream[f] for i in range(n)})
-        det.reset()
-        t0 = time.perf_counter()
-        for f in range(len(stream)):
-            det.update(f, {i: stream[f] for i in range(n)})
-        el = time.perf_counter() - t0
+        passes = []
+        for _ in range(3):  # the median of three passes: one busy moment on the machine moves one pass
+            det.reset()
+            t0 = time.perf_counter()
+            for f in range(len(stream)):
+                det.update(f, {i: stream[f] for i in range(n)})
+            passes.append(time.perf_counter() - t0)
+        el = sorted(passes)[1]
         per_people[str(n)] = round(el / (len(stream) * n) * 1e6, 1)
         print(f"bench-detector: {n} people: {per_people[str(n)]} us per person-frame", file=sys.stderr)
     train_s = {}
-    for size in args.train_sizes:
+    for size in (n for n in args.train_sizes if n > 0):  # 0: no training timing
         tx, ty = _tile_examples(X, y, size, True, 0)
         t0 = time.perf_counter()
-        BagOfGesturelets(**{**DEFAULT_MODEL_PARAMS, "codebook_size": K}).fit(tx, ty)
+        BagOfGesturelets(**params).fit(tx, ty)
         train_s[str(size)] = round(time.perf_counter() - t0, 2)
         print(f"bench-detector: fit on {size} descriptors: {train_s[str(size)]} s", file=sys.stderr)
     print(json.dumps({"us_per_person_frame": per_people[str(args.people[0])], "us_per_person_frame_by_people": per_people,
-                      "codebook_size": K, "frames": int(len(stream)), "train_s": train_s,
+                      "codebook_size": K, "neighbours": int(est.neighbours), "frames": int(len(stream)),
+                      "train_s": train_s,
                       "classes": len(est.classes_)}))
     return 0
 
@@ -441,6 +451,8 @@ def register(sub) -> None:
 
     p = sub.add_parser("bench-detector", help="online detector cost per person-frame and training time")
     p.add_argument("--codebook", type=int, default=2000)
+    p.add_argument("--neighbours", type=int, default=None,
+                   help="soft binning over m nearest words (default: the shipped model's, 2)")
     p.add_argument("--people", type=_ints, default=[1, 4])
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--per-class", type=int, default=12, dest="per_class")
