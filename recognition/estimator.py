@@ -357,6 +357,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             "per_label": {l: int((y == l).sum()) for l in present},
             "descriptors": int(len(allv)), "codebook_size": int(K),
             "skipped_examples": int(len(skipped)),
+            "untuned_classes": list(self.untuned_classes_),
             "frame_shift": [round(float(v), 6) for v in self.frame_shift_],
             "extend": np.round(self.extend_, 3).tolist(),
         }
@@ -414,6 +415,18 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             streams.append((s, truth, seg))
             _check_callbacks(cancelled)
         thresholds = learn_thresholds(streams, n_classes, float(self.weight_factor))
+        unseen = np.flatnonzero(~np.isfinite(thresholds))
+        self.untuned_classes_ = []
+        if len(unseen):
+            # a class whose held-out scores never turn positive on its own frames (a handful of
+            # examples): the median best segment score of its training examples under the fitted
+            # SVMs, so that the model stays usable and says so in its summary
+            for c in unseen:
+                sums = [kadane((np.einsum("tm,tmc->tc", w, self.W_.T[idx]) + self.b_)[v, c])[0]
+                        for k, (idx, w, v) in enumerate(assigns) if yi[owner[k]] == c]
+                sums = [x for x in sums if x > 0]
+                thresholds[c] = float(np.median(sums)) if sums else 1e12
+            self.untuned_classes_ = [str(self.classes_[c]) for c in unseen]
         self.frame_shift_ = np.zeros(n_classes)
         self.extend_ = np.zeros((n_classes, 2))
         if self.detector_tuning == "segments":

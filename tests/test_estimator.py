@@ -223,3 +223,23 @@ def test_events_tuning_keeps_svm_bias(data):
     assert np.all(a.frame_shift_ == 0)
     with pytest.raises(ValueError, match="detector_tuning"):
         BagOfGesturelets(detector_tuning="magic").fit(X, y)
+
+
+def test_class_without_held_out_detections_gets_a_finite_threshold(data, monkeypatch, tmp_path):
+    # few examples: the 2-fold cross-fit may never score a class positive on its own frames, and
+    # learn_thresholds then has no candidate; the model must still be finite, saveable, and say so
+    import gesturelets.recognition.estimator as E
+    from gesturelets.recognition.model_io import GestureModel, load_model, save_model
+
+    real = E.learn_thresholds
+
+    def without_waving(streams, n_classes, weight_factor, **kw):
+        out = real(streams, n_classes, weight_factor, **kw)
+        out[2] = np.inf  # "waving"
+        return out
+    monkeypatch.setattr(E, "learn_thresholds", without_waving)
+    (X, y), _ = data
+    est = BagOfGesturelets(codebook_size=40, random_state=0).fit(X, y)
+    assert np.isfinite(est.thresholds_).all() and est.training_summary_["untuned_classes"] == ["waving"]
+    save_model(GestureModel(estimator=est, name="m"), tmp_path / "m")
+    assert load_model(tmp_path / "m").estimator.thresholds_[2] == pytest.approx(est.thresholds_[2])
