@@ -76,14 +76,20 @@ class Codebook:
         for a in range(0, n, chunk):
             xb = x[a:a + chunk]
             d2 = self.norms - 2.0 * (xb @ self.centres_t)  # |x|² added below (constant per row)
-            if m == 1:
-                i = d2.argmin(axis=1)[:, None]
-            else:
-                i = np.argpartition(d2, m - 1, axis=1)[:, :m]
+            xx = (xb.astype(np.float32) ** 2).sum(axis=1, keepdims=True)
+            if m <= 4:  # successive minima, nearest first: a few passes cost less than a partition
+                rows = np.arange(len(xb))
+                for j in range(m):
+                    i = d2.argmin(axis=1)
+                    idx[a:a + chunk, j] = i
+                    dist[a:a + chunk, j] = np.maximum(d2[rows, i] + xx[:, 0], 0.0)
+                    if j + 1 < m:
+                        d2[rows, i] = np.inf
+                continue
+            i = np.argpartition(d2, m - 1, axis=1)[:, :m]
             dd = np.take_along_axis(d2, i, axis=1)
             o = np.argsort(dd, axis=1)
             idx[a:a + chunk] = np.take_along_axis(i, o, axis=1)
-            xx = (xb.astype(np.float32) ** 2).sum(axis=1, keepdims=True)
             dist[a:a + chunk] = np.maximum(np.take_along_axis(dd, o, axis=1) + xx, 0.0)
         return idx, dist
 

@@ -332,7 +332,10 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         present_lr = np.unique(ylr)
         if len(present_lr) >= 2:
             lr = LogisticRegression(C=1.0, max_iter=2000)
-            lr.fit(Hs, ylr)
+            # the probability model fits in seconds on a few thousand histograms per class; a
+            # million-descriptor training set would spend most of its time budget here otherwise
+            keep = _per_class_subset(ylr, PROBABILITY_EXAMPLES_PER_CLASS, rng)
+            lr.fit(Hs[keep], ylr[keep])
             if len(lr.classes_) == 2:
                 coef[lr.classes_[1]], icpt[lr.classes_[1]] = lr.coef_[0], lr.intercept_[0]
             else:
@@ -544,6 +547,18 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         events += core.finish(0, last)
         return [Detection(track=track, label=str(self.classes_[c]), start=a, end=b, emitted=e, score=sc,
                           probability=p) for (_, c, a, b, e, sc, p) in events]
+
+
+PROBABILITY_EXAMPLES_PER_CLASS = 600
+
+
+def _per_class_subset(y: np.ndarray, per_class: int, rng) -> np.ndarray:
+    """Indices of at most ``per_class`` random examples of each label (all of a smaller class), sorted."""
+    keep = []
+    for c in np.unique(y):
+        members = np.flatnonzero(y == c)
+        keep.append(members if len(members) <= per_class else rng.choice(members, per_class, replace=False))
+    return np.sort(np.concatenate(keep))
 
 
 def learn_thresholds(streams, n_classes: int, weight_factor: float, n_candidates: int = 48) -> np.ndarray:
