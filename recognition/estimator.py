@@ -93,7 +93,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                  max_codebook_samples: int = 60_000, block_clip: float | None = None,
                  max_threshold_frames: int = 40_000, recognition_head: str = "sqrt",
                  detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
-                 max_false_rate: float = 0.02, arm_weight: float = 1.5):
+                 max_false_rate: float = 0.02, arm_weight: float = 1.5, cross_fit_folds: int = 2):
         self.variant = variant
         self.alpha = alpha
         self.beta = beta
@@ -121,6 +121,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.max_tuning_frames = max_tuning_frames
         self.max_false_rate = max_false_rate
         self.arm_weight = arm_weight
+        self.cross_fit_folds = cross_fit_folds
 
     # -- validation ------------------------------------------------------------------------
     def _check_params(self):
@@ -134,6 +135,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             raise ValueError(f"codebook_size must be >= 2, got {self.codebook_size!r}")
         if int(self.neighbours) < 1:
             raise ValueError(f"neighbours must be >= 1, got {self.neighbours!r}")
+        if not (isinstance(self.cross_fit_folds, (int, np.integer)) and self.cross_fit_folds >= 2):
+            raise ValueError(f"cross_fit_folds must be an integer >= 2, got {self.cross_fit_folds!r}")
         if self.recognition_head not in ("sqrt", "linear"):
             raise ValueError(f"recognition_head must be 'sqrt' or 'linear', got {self.recognition_head!r}")
         if self.detector_tuning not in DETECTOR_TUNINGS:
@@ -387,14 +390,15 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     def _learn_thresholds(self, assigns, owner, yi, Hs, ya, rng, cancelled):
         n_classes = len(self.classes_)
         n_ex = int(owner.max()) + 1
-        # 2-fold cross-fit over original examples (a mirror goes with its original)
+        # k-fold cross-fit over original examples (a mirror goes with its original), per class
+        k_folds = int(self.cross_fit_folds)
         folds = np.zeros(n_ex, dtype=int)
         for c in np.unique(yi):
             members = np.flatnonzero(yi == c)
             rng.shuffle(members)
-            folds[members[1::2]] = 1
+            folds[members] = np.arange(len(members)) % k_folds
         scored = [None] * len(assigns)
-        for f in (0, 1):
+        for f in range(k_folds):
             train = folds[owner] != f
             if len(np.unique(ya[train])) < 2:
                 W, b = self.W_, self.b_

@@ -243,3 +243,11 @@ def test_class_without_held_out_detections_gets_a_finite_threshold(data, monkeyp
     assert np.isfinite(est.thresholds_).all() and est.training_summary_["untuned_classes"] == ["waving"]
     save_model(GestureModel(estimator=est, name="m"), tmp_path / "m")
     assert load_model(tmp_path / "m").estimator.thresholds_[2] == pytest.approx(est.thresholds_[2])
+
+
+def test_cross_fit_folds(data):
+    (X, y), (Xt, yt) = data
+    est = BagOfGesturelets(codebook_size=40, random_state=0, cross_fit_folds=3).fit(X, y)
+    assert np.isfinite(est.thresholds_).all() and est.score(Xt, yt) > 0.5
+    with pytest.raises(ValueError, match="cross_fit_folds"):
+        BagOfGesturelets(cross_fit_folds=1).fit(X, y)

@@ -10,10 +10,10 @@ from pathlib import Path
 
 from ..errors import UserError
 
-DEFAULT_MODEL_PARAMS = dict(variant="neutral", alpha=3.0, beta=1.5, gamma=1.0, codebook_size=800, neighbours=2,
+DEFAULT_MODEL_PARAMS = dict(variant="neutral", alpha=3.0, beta=1.5, gamma=1.0, codebook_size=1500, neighbours=2,
                             weight_factor=3.0, normalisation="rms", use_angles=False, random_state=0)
 DEFAULT_MODEL_SEED = 0
-DEFAULT_MODEL_PER_CLASS = 60
+DEFAULT_MODEL_PER_CLASS = 100
 
 
 def _progress(prefix: str):
