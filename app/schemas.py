@@ -176,6 +176,10 @@ class TrainingIn(BaseModel):
     codebook_size: int = Field(500, ge=2, le=5000)
     neighbours: int = Field(2, ge=1, le=20)
     weight_factor: float = Field(3.0, gt=0, le=1000)
+    arm_weight: float = Field(1.5, ge=0, le=100, description="weight of the arm block (elbows and wrists "
+                              "relative to their shoulder); 0 gives the paper's descriptor")
+    max_false_rate: float = Field(0.02, ge=0, lt=1, description="the most false-alarm time a gesture may trade "
+                                  "for more detected time when the detector is tuned")
     seed: int = 0
 
 
