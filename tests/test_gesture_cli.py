@@ -106,6 +106,7 @@ def test_bench_detector_small(capsys):
     assert code == 0
     res = _last_json(out)
     assert res["us_per_person_frame"] > 0 and set(res["us_per_person_frame_by_people"]) == {"1", "3"}
+    assert set(res["online_to_batch_ratio_by_people"]) == {"1", "3"} and res["online_to_batch_ratio_by_people"]["1"] > 0
     assert res["train_s"]["3000"] > 0
 
 

@@ -315,6 +315,8 @@ def _tile_examples(X, y, n_descriptors: int, mirror: bool, seed: int):
 
 def _bench(args) -> int:
     from gesturelets.recognition.estimator import BagOfGesturelets
+    import numpy as np
+
     from gesturelets.recognition.online import OnlineDetector
     from gesturelets.recognition.synthetic import generate_clips, generate_streams
 
@@ -327,21 +329,31 @@ def _bench(args) -> int:
               **({"neighbours": args.neighbours} if args.neighbours else {})}
     est = BagOfGesturelets(**params).fit(X, y)
     stream = generate_streams(1, seed=3)[0].tracks[0].keypoints[: args.frames]
-    per_people = {}
+    per_people, ratios = {}, {}
     for n in args.people:
         det = OnlineDetector(est)
         for f in range(5):  # warm-up
             det.update(f, {i: stream[f] for i in range(n)})
-        passes = []
-        for _ in range(3):  # the median of three passes: one busy moment on the machine moves one pass
+        online, batch = [], []
+        # five passes, each followed by the batch scoring of the same frames (the baseline, on the same
+        # machine a moment later): medians, and the median of the per-pass ratios, which a busy
+        # neighbour moves far less than the times themselves
+        for _ in range(5):
             det.reset()
             t0 = time.perf_counter()
             for f in range(len(stream)):
                 det.update(f, {i: stream[f] for i in range(n)})
-            passes.append(time.perf_counter() - t0)
-        el = sorted(passes)[1]
+            online.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            for _ in range(n):
+                est.frame_scores(stream)
+            batch.append(time.perf_counter() - t0)
+        el = float(np.median(online))
         per_people[str(n)] = round(el / (len(stream) * n) * 1e6, 1)
-        print(f"bench-detector: {n} people: {per_people[str(n)]} us per person-frame", file=sys.stderr)
+        ratios[str(n)] = round(float(np.median(np.array(online) / np.array(batch))), 2)
+        print(f"bench-detector: {n} people: {per_people[str(n)]} us per person-frame online "
+              f"({ratios[str(n)]}x the batch scoring of the same frames, "
+              f"{np.median(batch) / (len(stream) * n) * 1e6:.1f} us per frame)", file=sys.stderr)
     train_s = {}
     for size in (n for n in args.train_sizes if n > 0):  # 0: no training timing
         tx, ty = _tile_examples(X, y, size, True, 0)
@@ -350,6 +362,7 @@ def _bench(args) -> int:
         train_s[str(size)] = round(time.perf_counter() - t0, 2)
         print(f"bench-detector: fit on {size} descriptors: {train_s[str(size)]} s", file=sys.stderr)
     print(json.dumps({"us_per_person_frame": per_people[str(args.people[0])], "us_per_person_frame_by_people": per_people,
+                      "online_to_batch_ratio_by_people": ratios,
                       "codebook_size": K, "neighbours": int(est.neighbours), "frames": int(len(stream)),
                       "train_s": train_s,
                       "classes": len(est.classes_)}))
