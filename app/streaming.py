@@ -282,6 +282,9 @@ class FrameProcessor:
         self.detector_labels: list[str] | None = None
         self.frame_index = 0
         self._last_seen: dict[int, int] = {}
+        # events the previous gesture model had detected (armed, or held for the rest of the gesture)
+        # when the model was switched: sent with the next frame instead of lost
+        self._carried: list = []
         self.warnings: list[str] = []  # to send to the client (drained by the owner)
         self._warned: set[str] = set()
 
@@ -325,6 +328,8 @@ class FrameProcessor:
             return False
         self._gesture_key = key
         self._gesture = ref
+        if self.detector is not None:
+            self._carried += self.detector.flush()
         self.detector = None
         self.detector_labels = None
         if ref is None or ref.model is None:
@@ -432,13 +437,14 @@ class FrameProcessor:
         ended_set = {int(t) for t in ended}
         stale = [t for t, last in self._last_seen.items()
                  if t in ended_set or index - last > TRACK_TIMEOUT_FRAMES]
-        finished = []  # a person who leaves mid-gesture: the detector emits an armed gesture now
+        finished, self._carried = self._carried, []  # the previous model's last events, if it was switched
+        # a person who leaves mid-gesture: the detector emits an armed gesture now
         for t in stale:
             del self._last_seen[t]
             if self.detector is not None:
                 finished += self.detector.drop_track(t)
         if self.detector is None:
-            return []
+            return [d.to_dict() for d in finished]
         model_js = model_joint_set(self._gesture.model)
         by_name = joint_map(joint_set, model_js) if model_js != joint_set else None
         poses: dict[int, np.ndarray] = {}

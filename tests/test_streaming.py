@@ -586,3 +586,46 @@ def test_stream_client_skeleton_file_and_bad_token(live_server, tmp_path, capsys
     rc = main(["stream-client", str(path), "--url", url, "--token", "wrong", "--frames", "5"])
     assert rc == 2
     assert "4401" in capsys.readouterr().err
+
+
+def test_model_switch_sends_the_events_the_old_model_held():
+    # a gesture the old model has detected but holds until the rest of the gesture has been seen
+    # (events are widened forwards) must reach the client when the model is switched, not be lost
+    from gesturelets.app.streaming import FrameProcessor, StreamConfig, _GestureRef
+    from gesturelets.inference.types import Person, TrackedPerson
+    from gesturelets.recognition.model_io import load_default_model
+    from gesturelets.recognition.online import OnlineDetector
+
+    model = load_default_model()
+    seq, track = _gesture_stream()
+    kp = np.asarray(track.keypoints, dtype=np.float32)
+    # the frame at which the default model holds an event, found by running its detector here
+    det = OnlineDetector(model)
+    held_at = None
+    for f in range(len(kp)):
+        det.update(f, {0: kp[f]})
+        if det._core._pending:
+            held_at = f
+            (_, c, start, *_), = next(iter(det._core._pending.values()))
+            held = (str(model.labels[c]), start)
+            break
+    assert held_at is not None, "no held event in the stream: the model widens no event forwards"
+
+    class Service:
+        version = 1
+
+        def gesture_model(self, model_id):
+            return _GestureRef(model_id="m", name="default", model=model, version=self.version)
+    service = Service()
+    proc = FrameProcessor(service, StreamConfig(pose_model="movenet"))
+    people = lambda f: [TrackedPerson(track_id=0, person=Person(keypoints=kp[f], box=(0, 0, 1, 1), score=1.0))]  # noqa: E731
+    sent = []
+    for f in range(held_at + 1):
+        proc._ensure_detector()
+        sent += proc._detect(f, people(f), "coco17", [])
+    service.version = 2  # the active model changes (a new version of it)
+    assert proc._ensure_detector()
+    after = proc._detect(held_at + 1, people(held_at + 1), "coco17", [])
+    assert not [e for e in sent if (e["label"], e["start"]) == held]
+    got = [e for e in after if (e["label"], e["start"]) == held]  # sent with the first frame after the switch
+    assert got and got[0]["emitted"] == held_at and got[0]["end"] <= held_at + 1, (held, after)
