@@ -296,6 +296,10 @@ def test_import_train_evaluate_compare_and_manage_models(page):
     expect(page.locator(".job-box")).to_contain_text("Training was cancelled", timeout=60_000)
     expect(page.get_by_role("button", name="Start training")).to_be_enabled()
     _train(page, "neutral model", "neutral")
+    with api(srv) as http:  # every form field reaches the model, the two detector fields included
+        trained = next(m for m in http.get("/api/models").json() if m["name"] == "neutral model")
+        params = http.get(f"/api/models/{trained['id']}").json()["params"]
+    assert params["arm_weight"] == 0 and params["max_false_rate"] == 0.02 and params["codebook_size"] == 48
     shot(page, "training")
     _train(page, "vanilla model", "vanilla")
 
