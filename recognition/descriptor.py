@@ -47,6 +47,8 @@ __all__ = [
     "block_rms",
     "OnlineFeatures",
     "ARM_PAIRS",
+    "arm_block",
+    "arm_indices",
 ]
 
 _J = {name: i for i, name in enumerate(CANONICAL.joints)}
@@ -215,9 +217,16 @@ def window_features(qw: np.ndarray, p: np.ndarray, thw: np.ndarray, s: np.ndarra
     return np.concatenate([p.reshape(n, -1), der.reshape(n, -1), dth, arm_block(p.reshape(n, 14, -1))], axis=1)
 
 
+def arm_indices(dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into a flat P row (14·``dim``) of the arm joints and of their shoulders."""
+    return tuple((ARM_PAIRS[:, k, None] * dim + np.arange(dim)).ravel() for k in (1, 0))
+
+
 def arm_block(p: np.ndarray) -> np.ndarray:
     """The A block ``(N, 4D)`` of centre-frame P rows ``(N, 14, D)``: arm joints less their shoulder."""
-    return (p[:, ARM_PAIRS[:, 1]] - p[:, ARM_PAIRS[:, 0]]).reshape(len(p), -1)
+    joint, shoulder = arm_indices(p.shape[2])
+    flat = p.reshape(len(p), -1)
+    return flat[:, joint] - flat[:, shoulder]
 
 
 def block_slices(dim: int) -> list[slice]:
@@ -232,6 +241,11 @@ def block_slices(dim: int) -> list[slice]:
 def kept_blocks(use_angles: bool, arm_weight: float) -> list[int]:
     """Which blocks (indices into :func:`block_slices`) a weighted descriptor keeps."""
     return [0, 1, 2] + ([3] if use_angles else []) + ([4] if arm_weight else [])
+
+
+def _block_weights(alpha: float, beta: float, gamma: float, arm_weight: float) -> list[float]:
+    """The weight of each block of :func:`block_slices`, in its order."""
+    return [1.0, alpha, beta, gamma, arm_weight]
 
 
 def _ema(c: np.ndarray, a: float) -> np.ndarray:
@@ -299,7 +313,7 @@ def weight_vector(dim: int, alpha: float, beta: float, gamma: float, normalisati
     sl = block_slices(dim)
     blocks = kept_blocks(use_angles, arm_weight)
     keep = [sl[i] for i in blocks]
-    base = [[1.0, alpha, beta, gamma, arm_weight][i] for i in blocks]
+    base = [_block_weights(alpha, beta, gamma, arm_weight)[i] for i in blocks]
     if normalisation == "rms":
         if rms is None:
             raise ValueError("the 'rms' normalisation needs the training block RMS")
@@ -326,7 +340,7 @@ def weigh(raw: np.ndarray, dim: int, alpha: float, beta: float, gamma: float, no
     sl = block_slices(dim)
     kept = kept_blocks(use_angles, arm_weight)
     rms = np.ones(len(sl)) if rms is None else rms
-    weights = [[1.0, alpha, beta, gamma, arm_weight][i] / rms[i] for i in kept]
+    weights = [_block_weights(alpha, beta, gamma, arm_weight)[i] / rms[i] for i in kept]
     blocks = []
     for s, w, r in zip([sl[i] for i in kept], weights, [rms[i] for i in kept]):
         b = raw[:, s] * (w if normalisation == "paper" else 1.0 / r)

@@ -406,7 +406,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 W, b = self._fit_svms(Hs[train], ya[train], n_classes)
             for k in np.flatnonzero(~train):
                 idx, w, v = assigns[k]
-                scored[k] = (np.einsum("tm,tmc->tc", w, W.T[idx]) + b) * v[:, None]
+                scored[k] = _assigned_scores(idx, w, W, b) * v[:, None]
         streams = []
         originals = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])  # first copy of each example
         total = sum(len(scored[k]) for k in originals)
@@ -429,7 +429,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             # examples): the median best segment score of its training examples under the fitted
             # SVMs, so that the model stays usable and says so in its summary
             for c in unseen:
-                sums = [kadane((np.einsum("tm,tmc->tc", w, self.W_.T[idx]) + self.b_)[v, c])[0]
+                sums = [kadane(_assigned_scores(idx, w, self.W_, self.b_)[v, c])[0]
                         for k, (idx, w, v) in enumerate(assigns) if yi[owner[k]] == c]
                 sums = [x for x in sums if x > 0]
                 thresholds[c] = float(np.median(sums)) if sums else 1e12
@@ -553,6 +553,12 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                           probability=p) for (_, c, a, b, e, sc, p) in events]
 
 
+def _assigned_scores(idx: np.ndarray, w: np.ndarray, W: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-frame class scores ``(T, C)`` of soft assignments (word indices and weights ``(T, m)``)
+    under one-vs-all weights ``W`` ``(C, K)`` and biases ``b``."""
+    return np.einsum("tm,tmc->tc", w, W.T[idx]) + b
+
+
 PROBABILITY_EXAMPLES_PER_CLASS = 600
 
 
@@ -670,6 +676,8 @@ def _cover(runs, n: int, C: int, lead=None, tail=None):
     """Frames detected inside / outside each class's segments ``(n, C)`` each, for the events of
     :func:`_run_settings` widened by ``lead`` / ``tail`` ``(n, C)`` fractions, and the class's
     positive / negative frame counts ``(C,)``."""
+    from .online import widen
+
     tp = np.zeros((n, C))
     fp = np.zeros((n, C))
     pos = np.zeros(C)
@@ -678,9 +686,7 @@ def _cover(runs, n: int, C: int, lead=None, tail=None):
         T = len(truth)
         k, c, a, b = ev.T
         if lead is not None and len(ev):
-            length = b - a
-            a = a - (lead[k, c] * length + 0.5).astype(np.int64)
-            b = b + (tail[k, c] * length + 0.5).astype(np.int64)
+            a, b = widen(a, b, lead[k, c], tail[k, c])
         a, b = np.clip(a, 0, T), np.clip(b, 0, T)
         keep = b > a
         # difference arrays: coverage of each (setting, class)
@@ -735,24 +741,28 @@ def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_
     widths = [(lead, tail) for lead in lead_steps for tail in tail_steps]
     if (0.0, 0.0) not in widths:
         widths.insert(0, (0.0, 0.0))
+    unwidened = widths.index((0.0, 0.0))
     cov = [_cover(runs, n, C, np.full((n, C), lead), np.full((n, C), tail)) for lead, tail in widths]
     tp = np.concatenate([c[0] for c in cov])  # (len(widths) * n, C): widening-major
     fp = np.concatenate([c[1] for c in cov])
     pos, neg = cov[0][2], cov[0][3]
-    full = [(g, w) for w in widths for g in grid]
+    n_all = len(widths) * n  # setting k: widening k // n, grid point k % n
+    targets = [c for c in range(C) if c != neutral_index and pos[c] > 0]
+    base = unwidened * n + grid.index((0.0, 1.0))
+    # admissible: a false-alarm rate (on the class's negative time) within max_false_rate, or no
+    # worse than the untouched detector's
+    limit = np.maximum(max_false_rate, fp[base] / np.maximum(neg, 1)) + 1e-12
 
     def cost(tp, fp):  # (n, C) -> (n, C) frame-level weighted error
         return weight_factor * (1.0 - tp / np.maximum(pos, 1)) * (pos > 0) + fp / np.maximum(neg, 1)
 
-    targets = [c for c in range(C) if c != neutral_index and pos[c] > 0]
-    base = full.index(((0.0, 1.0), (0.0, 0.0)))
-    # admissible: a false-alarm rate (on the class's negative time) within max_false_rate, or no
-    # worse than the untouched detector's
-    limit = np.maximum(max_false_rate, fp[base] / np.maximum(neg, 1)) + 1e-12
-    cst = cost(tp, fp) + np.where(fp / np.maximum(neg, 1) > limit, 1e6, 0.0)
+    def penalised(tp, fp):  # cost, plus 1e6 where the false-alarm rate is not admissible
+        return cost(tp, fp) + np.where(fp / np.maximum(neg, 1) > limit, 1e6, 0.0)
+
+    cst = penalised(tp, fp)
     pick = np.full(C, base)
     for c in targets:
-        pick[c] = int(np.argmin(cst[:, c] + 1e-9 * np.abs(np.arange(len(full)) - base)))
+        pick[c] = int(np.argmin(cst[:, c] + 1e-9 * np.abs(np.arange(n_all) - base)))
     if neutral_index >= 0:  # the neutral class: the setting best for the gestures together
         pick[neutral_index] = int(np.argmin(cst[:, targets].sum(axis=1)))
     # the per-class picks were measured with the other classes at the same grid point: run every
@@ -767,7 +777,7 @@ def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_
     chosen = np.tile(np.full(C, base), (len(combos), 1))
     for i, c in enumerate(members):
         chosen[combos[:, i], c] = pick[c]
-    g_of = np.array([grid.index(full[k][0]) for k in range(len(full))])
+    g_of = np.arange(n_all) % n
     cand_shift = shift[g_of[chosen], np.arange(C)]
     cand_theta = theta[g_of[chosen], np.arange(C)]
     # a class's widening changes only its own coverage: given each combination's state machine,
@@ -777,9 +787,9 @@ def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_
     per_width = []
     for lead, tail in widths:
         tp2, fp2, _, _ = _cover(runs2, n2, C, np.full((n2, C), lead), np.full((n2, C), tail))
-        per_width.append(cost(tp2, fp2) + np.where(fp2 / np.maximum(neg, 1) > limit, 1e6, 0.0))
-    per_width = np.stack(per_width)  # (widths, combos, C); widths[0] is no widening
-    best_w = np.argmin(per_width - 1e-9 * (np.arange(len(widths)) == 0)[:, None, None], axis=0)
+        per_width.append(penalised(tp2, fp2))
+    per_width = np.stack(per_width)  # (widths, combos, C)
+    best_w = np.argmin(per_width - 1e-9 * (np.arange(len(widths)) == unwidened)[:, None, None], axis=0)
     best = np.take_along_axis(per_width, best_w[None], axis=0)[0]
     total = best[:, targets].sum(axis=1)
     total[0] = min(total[0], 1e5)  # the untouched detector is always admissible

@@ -40,7 +40,7 @@ from operator import add, ge, not_
 
 import numpy as np
 
-from .descriptor import (_KERNELS, ARM_PAIRS, HIP, N_ANGLES, N_ARM, NECK, arm_block, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
+from .descriptor import (_KERNELS, HIP, N_ANGLES, N_ARM, NECK, arm_block, arm_indices, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
                          _scale_candidate, _wrap, block_slices, canonical_coords, weight_vector)
 from .joints import get_joint_set
 
@@ -115,10 +115,12 @@ class Detection:
 
 
 
-def widen(start: int, end: int, lead: float, tail: float) -> tuple[int, int]:
-    """An event's frames ``[start, end)`` widened by ``lead`` / ``tail`` times its length."""
-    n = end - start
-    return start - int(lead * n + 0.5), end + int(tail * n + 0.5)
+def widen(start, end, lead, tail):
+    """An event's frames ``[start, end)`` widened by ``lead`` / ``tail`` times its length (rounded
+    half up); scalars or numpy arrays (the detector tuning widens all its events at once)."""
+    n = np.subtract(end, start)
+    return (np.subtract(start, np.floor(np.multiply(lead, n) + 0.5).astype(np.int64)),
+            np.add(end, np.floor(np.multiply(tail, n) + 0.5).astype(np.int64)))
 
 
 class DetectionCore:
@@ -208,7 +210,7 @@ class DetectionCore:
         z = z - z.max()
         p = np.exp(z)
         prob = float(p[self.lr_index[c]] / p.sum())
-        a, b = widen(int(self.S[slot][c]), int(self.E[slot][c]) + 1, self._lead[c], self._tail[c])
+        a, b = map(int, widen(int(self.S[slot][c]), int(self.E[slot][c]) + 1, self._lead[c], self._tail[c]))
         first = self.first[slot]
         return (int(slot), int(c), a if first is None else max(a, first), b, int(emitted),
                 float(self.Rmax[slot][c]), prob)
@@ -367,15 +369,14 @@ class DetectionCore:
         slot = int(slot)
         armed = self.armed[slot]
         events = []
-        if self._pending and slot in self._pending:
-            self._release(slot, int(emitted), emitted, events, last=True)
         if any(armed):
             cs = [c for c in range(self.C) if armed[c]]
             ratios = [self.Rmax[slot][c] / self._ratio_den[c] for c in cs]
             c = cs[ratios.index(max(ratios))]
-            if c != self.neutral_index or self.emit_neutral:
-                e = self._event(slot, c, emitted)
-                events.append(e[:3] + (min(e[3], int(emitted) + 1),) + e[4:])
+            if c != self.neutral_index or self.emit_neutral:  # held behind the older held events
+                self._pending.setdefault(slot, []).append(self._event(slot, c, emitted))
+        if slot in self._pending:
+            self._release(slot, int(emitted), emitted, events, last=True)
         self.reset_slots([slot])
         return events
 
@@ -416,8 +417,7 @@ class _Rings:
         self.weighted = est.normalisation == "rms" and not est.block_clip
         self.estimator = est
         self.arm = bool(est.arm_weight)
-        # flat P-row indices of the arm joints and of their shoulders
-        self._arm_joint, self._arm_shoulder = ((ARM_PAIRS[:, k, None] * D + np.arange(D)).ravel() for k in (1, 0))
+        self._arm_joint, self._arm_shoulder = arm_indices(D)
         if self.weighted:  # the weighted descriptor directly: the kept blocks in order, times w
             cols, w = weight_vector(D, est.alpha, est.beta, est.gamma, est.normalisation, est.rms_,
                                     est.use_angles, est.arm_weight)

@@ -355,7 +355,7 @@ def _bench(args) -> int:
               f"({ratios[str(n)]}x the batch scoring of the same frames, "
               f"{np.median(batch) / (len(stream) * n) * 1e6:.1f} us per frame)", file=sys.stderr)
     train_s = {}
-    for size in (n for n in args.train_sizes if n > 0):  # 0: no training timing
+    for size in (s for s in args.train_sizes if s > 0):  # 0: no training timing
         tx, ty = _tile_examples(X, y, size, True, 0)
         t0 = time.perf_counter()
         BagOfGesturelets(**params).fit(tx, ty)
