@@ -29,6 +29,7 @@ both paths share :func:`window_features`, so the online detector reproduces the 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -217,8 +218,10 @@ def window_features(qw: np.ndarray, p: np.ndarray, thw: np.ndarray, s: np.ndarra
     return np.concatenate([p.reshape(n, -1), der.reshape(n, -1), dth, arm_block(p.reshape(n, 14, -1))], axis=1)
 
 
+@lru_cache(maxsize=None)
 def arm_indices(dim: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices into a flat P row (14·``dim``) of the arm joints and of their shoulders."""
+    """Indices into a flat P row (14·``dim``) of the arm joints and of their shoulders (made once
+    per ``dim``: the online detector's multi-person path reads them every frame)."""
     return tuple((ARM_PAIRS[:, k, None] * dim + np.arange(dim)).ravel() for k in (1, 0))
 
 
