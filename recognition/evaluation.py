@@ -7,7 +7,10 @@
   scores, identical to :class:`~.online.OnlineDetector`), and Ward et al.'s segment metrics are
   computed per target class over all repeats: positive time splits into tpr + uer + usr + fr + dr,
   negative time into tnr + oer + osr + mr + ir. Also the mean observational latency
-  (``emitted - end`` of the matched gesture, seconds; ``end`` exclusive) and event counts.
+  (``emitted - end`` of the matched gesture, seconds; ``end`` exclusive) and, per class, event
+  counts: gestures with an event (``correct``), without (``missed``), events on no gesture of theirs
+  (``false``) and second events on one gesture (``repeated``), with the event ``recall`` and false
+  events per minute.
 
 Labels the model does not know count as its neutral class where it has one (and are otherwise
 skipped in ``recognition``, negative time in ``streams``).
@@ -156,6 +159,12 @@ def evaluate_streams(model, sequences: Iterable[SkeletonSequence], repeats: int 
         rates = rates_from_counts(ward_counts(truths[c], dets[c]))
         per_class[c] = {k: (round(float(v), 4) if not math.isnan(v) else None) for k, v in rates.items()}
     minutes = frames / fps / 60.0
+    for v in events.values():
+        # what a robot notices: the share of gestures with an event at all (Ward's tpr counts the
+        # gesture's frames that events cover), and false events per minute of stream
+        n = v["correct"] + v["missed"]
+        v["recall"] = round(v["correct"] / n, 4) if n else None
+        v["false_per_min"] = round(v["false"] / minutes, 3) if minutes else None
     false_alarms = sum(v["false"] for v in events.values())
     return {"protocol": "streams", "per_class": per_class,
             "latency_s": round(float(np.mean(latencies)), 3) if latencies else None,
@@ -164,15 +173,24 @@ def evaluate_streams(model, sequences: Iterable[SkeletonSequence], repeats: int 
 
 
 def format_annex_table(result: dict) -> str:
-    """The paper's Annex 1 form: one row per class, positive-time rates | negative-time rates."""
+    """The paper's Annex 1 form: one row per class, positive-time rates | negative-time rates; then,
+    where the result counts events, the gestures that got an event (of all) and false events per
+    minute."""
     per = result["per_class"]
+    events = result.get("events") or {}
     head = ["class"] + list(POSITIVE_RATES) + ["|"] + list(NEGATIVE_RATES)
     width = max([len("class")] + [len(c) for c in per]) + 1
-    lines = [" ".join([head[0].ljust(width)] + [h.rjust(6) for h in head[1:]])]
+    line = " ".join([head[0].ljust(width)] + [h.rjust(6) for h in head[1:]])
+    lines = [line + ("  |     events  fa/min" if events else "")]
     fmt = lambda v: "   n/a" if v is None else f"{v:6.3f}"
     for c, rates in per.items():
         row = [c.ljust(width)] + [fmt(rates.get(k)) for k in POSITIVE_RATES] + ["     |"] + \
               [fmt(rates.get(k)) for k in NEGATIVE_RATES]
+        e = events.get(c)
+        if e:
+            fa = e.get("false_per_min")
+            row += ["     |", f"{e['correct']}/{e['correct'] + e['missed']}".rjust(10),
+                    "   n/a" if fa is None else f"{fa:6.2f}"]
         lines.append(" ".join(row))
     extra = []
     if result.get("latency_s") is not None:

@@ -329,6 +329,11 @@ def test_import_train_evaluate_compare_and_manage_models(page):
     assert len(values) == 2 * len(classes) and all(ok for ok, _ in values)
     tpr_shown = view.locator(f"table.annex tr[data-label='{classes[0]}'] td").nth(1).inner_text()
     assert tpr_shown == f"{ev['result']['per_class'][classes[0]]['tpr'] * 100:.1f}"
+    # the event view beside it: gestures that got an event, of all, per class
+    expect(view.locator("[data-testid=events] tr[data-event-label]")).to_have_count(len(classes))
+    e0 = ev["result"]["events"][classes[0]]
+    expect(view.locator(f"[data-testid=events] tr[data-event-label='{classes[0]}'] td").nth(1)).to_have_text(
+        f"{e0['correct']} / {e0['correct'] + e0['missed']}")
     assert all(abs(sum(v) - 1) < 0.02 for _, v in values), values      # each group splits its time
     drawn = view.locator("[data-testid=pies] canvas").first.evaluate(
         "c => { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"

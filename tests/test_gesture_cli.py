@@ -78,6 +78,9 @@ def test_evaluate_both_protocols(capsys, model_dir, synth, workdir):
     assert sum(r[k] for k in ("tpr", "uer", "usr", "fr", "dr")) == pytest.approx(1.0, abs=1e-3)
     assert sum(r[k] for k in ("tnr", "oer", "osr", "mr", "ir")) == pytest.approx(1.0, abs=1e-3)
     assert "tpr" in out and "|" in out  # the Annex-1 table
+    e = res["events"]["waving"]
+    assert e["recall"] == pytest.approx(e["correct"] / (e["correct"] + e["missed"]), abs=1e-4)
+    assert f"{e['correct']}/{e['correct'] + e['missed']}" in out  # gestures with an event, of all
     assert sorted(p.name for p in (workdir / "pies").glob("*.png")) == ["pie_clapping.png", "pie_waving.png"]
 
 

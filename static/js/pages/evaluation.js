@@ -40,6 +40,22 @@ function latencyView(lat) {
   return h("div", {}, String(lat));
 }
 
+// Per class, what a robot notices: gestures that got an event at all (Ward's tpr counts the frames
+// events cover), false events and repeats. Not an .annex table: those are the Ward tables.
+function eventsTable(events, labels) {
+  const rows = labels.filter((l) => events && events[l]);
+  if (!rows.length) return null;
+  const cols = ["class", "gestures with an event", "recall (%)", "false events", "false / min", "repeated"];
+  return h("div", { class: "table-wrap" }, h("table", { class: "events", "data-testid": "events" },
+    h("thead", {}, h("tr", {}, cols.map((k) => h("th", {}, k)))),
+    h("tbody", {}, rows.map((l) => {
+      const e = events[l];
+      return h("tr", { dataset: { eventLabel: l } }, h("td", {}, l), h("td", {}, `${e.correct} / ${e.correct + e.missed}`),
+        h("td", {}, fmtPct(e.recall ?? null)), h("td", {}, String(e.false)), h("td", {}, fmtNum(e.false_per_min ?? null, 2)),
+        h("td", {}, String(e.repeated)));
+    }))));
+}
+
 // Everything an evaluation result holds, as pictures and tables.
 export function renderResult(ev, charts, { compact = false } = {}) {
   const r = ev.result || {};
@@ -55,6 +71,8 @@ export function renderResult(ev, charts, { compact = false } = {}) {
   const ward = labels.length && pc[labels[0]] && typeof pc[labels[0]] === "object" && "tpr" in pc[labels[0]];
   if (ward) {
     box.append(h("h3", {}, "Ward metrics per class (Annex 1)"), annexTable(pc));
+    const evTable = eventsTable(r.events, labels);
+    if (evTable) box.append(h("h3", {}, "Gesture events per class"), evTable);
     box.append(h("h3", {}, "Where the time goes"), legend(POSITIVE), legend(NEGATIVE));
     const pies = h("div", { class: "pies", "data-testid": "pies" });
     for (const lab of labels) wardPies(pies, lab, pc[lab], charts);
