@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from itertools import compress
+from pathlib import Path
 from operator import add, ge, not_
 
 import numpy as np
@@ -73,6 +74,11 @@ class _OneBlasThread:
                 self.libs.append((lib, get, put))
         except Exception:  # threadpoolctl missing or unable to inspect: run as is
             self.libs = []
+        # the per-frame products are numpy's: where numpy brings its own BLAS (a wheel's numpy.libs),
+        # another one (scipy's) needs no guarding, and one library to check costs less per frame
+        own = [entry for entry in self.libs if "numpy" in Path(str(entry[0].filepath)).parent.name]
+        if own:
+            self.libs = own
 
     def enter(self) -> list:
         saved = []
@@ -293,7 +299,9 @@ class DetectionCore:
                         hold[c] = h
                         held.append(c)
                 self._held[slot] = held
-                if not any(map(ge, Rn, theta)):
+                # no class can arm when each one at its threshold is still held (a person standing
+                # still after the neutral class fired: its run grows, its hold never runs out)
+                if not any(rn >= t and h < 0 for rn, t, h in zip(Rn, theta, hold)):
                     self.R[slot] = [0.0 if rn < 0.0 else rn for rn in Rn]
                     if not held:
                         busy.discard(slot)
