@@ -121,6 +121,11 @@ def test_build_default_model_reproducible(tmp_path):
     assert (tmp_path / "a" / "arrays.npz").read_bytes() == (tmp_path / "b" / "arrays.npz").read_bytes()
     assert set(a.labels) == {"bowing", "clapping", "drinking", "jumping", "waving", "neutral"}
     assert a.metrics["heldout_synthetic_recognition_accuracy"] >= 0
+    # three seeds trained, the best on validation streams kept; its metrics from other clips
+    sel = a.training["selection"]
+    assert [c["random_state"] for c in sel["candidates"]] == [3, 4, 5]
+    assert sel["chosen_random_state"] == a.params["random_state"] in (3, 4, 5)
+    assert sel["validation"]["seed"] == 1003 != a.metrics["heldout_synthetic_streams"]["seed"]
 
 
 def test_console_script_detect_default_model(synth):

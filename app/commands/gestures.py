@@ -14,6 +14,7 @@ DEFAULT_MODEL_PARAMS = dict(variant="neutral", alpha=3.0, beta=1.5, gamma=1.0, c
                             weight_factor=3.0, normalisation="rms", use_angles=False, random_state=0)
 DEFAULT_MODEL_SEED = 0
 DEFAULT_MODEL_PER_CLASS = 100
+DEFAULT_MODEL_CANDIDATES = 3
 
 
 def _progress(prefix: str):
@@ -372,27 +373,61 @@ def _bench(args) -> int:
 
 # --- build-default-model ---------------------------------------------------------------------
 
+def _selection_score(streams: dict) -> tuple[bool, float, float]:
+    """How a default-model candidate ranks on validation streams: every class's tnr at least the
+    paper's lowest (0.96) first, then its weakest class's tpr, then the mean tpr."""
+    per = streams["per_class"].values()
+    tpr = [r["tpr"] or 0.0 for r in per]
+    return (min(r["tnr"] or 0.0 for r in per) >= 0.96, min(tpr), sum(tpr) / len(tpr))
+
+
 def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int = DEFAULT_MODEL_PER_CLASS,
-                        eval_repeats: int = 5, progress=None):
+                        eval_repeats: int = 5, progress=None, candidates: int = DEFAULT_MODEL_CANDIDATES):
     """Train the shipped model from synthetic data only (seeded; reproducible) and store held-out
-    synthetic metrics in it. Returns (model, directory)."""
+    synthetic metrics in it. Returns (model, directory).
+
+    The training seed moves the synthetic streams figures a lot (bowing tpr 0.45-0.65 over three
+    seeds on the same data), so ``candidates`` models (``random_state`` seed, seed + 1, ...) are
+    trained and the one that ranks best (:func:`_selection_score`) on validation clips (seed + 1000)
+    ships; its stored metrics come from other clips (seed + 2000) that took no part in the choice."""
     from gesturelets.recognition.evaluation import evaluate_recognition, evaluate_streams
     from gesturelets.recognition.model_io import default_model_dir, save_model
     from gesturelets.recognition.synthetic import ALL_LABELS, generate_clips
     from gesturelets.recognition.training import train_model
 
+    if int(candidates) < 1:
+        raise UserError("candidates must be >= 1")
     out = Path(out) if out else default_model_dir()
     train = generate_clips(per_class, seed=seed, labels=ALL_LABELS)
-    model = train_model(train, {**DEFAULT_MODEL_PARAMS, "random_state": seed}, progress=progress,
-                        name="default (synthetic)")
-    test = generate_clips(max(5, per_class // 4), seed=seed + 1000, labels=ALL_LABELS)
+    validation = generate_clips(max(5, per_class // 2), seed=seed + 1000, labels=ALL_LABELS)
+    ranked = []
+    for k in range(int(candidates)):
+        model = train_model(train, {**DEFAULT_MODEL_PARAMS, "random_state": seed + k}, progress=progress,
+                            name="default (synthetic)")
+        if candidates == 1:
+            ranked.append((None, k, model, None))
+            break
+        val = evaluate_streams(model, validation, repeats=eval_repeats, seed=seed)
+        ranked.append((_selection_score(val), k, model, val))
+    score, k, model, _ = max(ranked, key=lambda r: (r[0], -r[1]))
+    test = generate_clips(max(5, per_class // 4), seed=seed + 2000, labels=ALL_LABELS)
     rec = evaluate_recognition(model, test)
     st = evaluate_streams(model, test, repeats=eval_repeats, seed=seed)
     model.training["source"] = "synthetic only (gesturelets.recognition.synthetic)"
     model.training["generator"] = {"per_class": per_class, "seed": seed, "labels": list(ALL_LABELS)}
+    if score is not None:
+        model.training["selection"] = {
+            "criterion": "every class's tnr >= 0.96, then the weakest class's tpr, then the mean tpr, "
+                         "on validation streams",
+            "validation": {"per_class": len(validation) // len(ALL_LABELS), "seed": seed + 1000},
+            "chosen_random_state": seed + k,
+            "candidates": [{"random_state": seed + j, "all_tnr_at_least_0.96": sc[0],
+                            "min_tpr": round(sc[1], 4), "mean_tpr": round(sc[2], 4)}
+                           for sc, j, _, _ in sorted(ranked, key=lambda r: r[1])]}
     model.metrics.update({
         "heldout_synthetic_recognition_accuracy": rec["accuracy"],
-        "heldout_synthetic_streams": {"repeats": eval_repeats, "latency_s": st["latency_s"],
+        "heldout_synthetic_streams": {"repeats": eval_repeats, "seed": seed + 2000,
+                                      "latency_s": st["latency_s"],
                                       "false_alarms_per_min": st["false_alarms_per_min"],
                                       "per_class": st["per_class"]}})
     save_model(model, out)
@@ -400,7 +435,8 @@ def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int
 
 
 def _build_default(args) -> int:
-    model, out = build_default_model(args.out, args.seed, args.per_class, args.repeats, _progress("build"))
+    model, out = build_default_model(args.out, args.seed, args.per_class, args.repeats, _progress("build"),
+                                     args.candidates)
     print(json.dumps({"model": str(out), "labels": model.labels, "metrics": model.metrics}))
     return 0
 
@@ -478,4 +514,6 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=DEFAULT_MODEL_SEED)
     p.add_argument("--per-class", type=int, default=DEFAULT_MODEL_PER_CLASS, dest="per_class")
     p.add_argument("--repeats", type=int, default=5, help="streams repeats for the stored held-out metrics")
+    p.add_argument("--candidates", type=int, default=DEFAULT_MODEL_CANDIDATES,
+                   help="models trained (one per seed); the best on validation streams ships")
     p.set_defaults(func=_build_default)
