@@ -36,8 +36,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from itertools import compress
-from pathlib import Path
 from operator import add, ge, not_
+from pathlib import Path
 
 import numpy as np
 

@@ -399,31 +399,31 @@ def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int
         raise UserError("candidates must be >= 1")
     out = Path(out) if out else default_model_dir()
     train = generate_clips(per_class, seed=seed, labels=ALL_LABELS)
-    validation = generate_clips(max(5, per_class // 2), seed=seed + 1000, labels=ALL_LABELS)
-    ranked = []
+    choose = int(candidates) > 1
+    val_per_class = max(5, per_class // 2)
+    validation = generate_clips(val_per_class, seed=seed + 1000, labels=ALL_LABELS) if choose else None
+    ranked = []  # (score on the validation streams, or None when there is no choice; index; model)
     for k in range(int(candidates)):
         model = train_model(train, {**DEFAULT_MODEL_PARAMS, "random_state": seed + k}, progress=progress,
                             name="default (synthetic)")
-        if candidates == 1:
-            ranked.append((None, k, model, None))
-            break
-        val = evaluate_streams(model, validation, repeats=eval_repeats, seed=seed)
-        ranked.append((_selection_score(val), k, model, val))
-    score, k, model, _ = max(ranked, key=lambda r: (r[0], -r[1]))
+        score = _selection_score(evaluate_streams(model, validation, repeats=eval_repeats, seed=seed)) \
+            if choose else None
+        ranked.append((score, k, model))
+    _, k, model = max(ranked, key=lambda r: (r[0], -r[1]))  # the best; the first seed on a tie
     test = generate_clips(max(5, per_class // 4), seed=seed + 2000, labels=ALL_LABELS)
     rec = evaluate_recognition(model, test)
     st = evaluate_streams(model, test, repeats=eval_repeats, seed=seed)
     model.training["source"] = "synthetic only (gesturelets.recognition.synthetic)"
     model.training["generator"] = {"per_class": per_class, "seed": seed, "labels": list(ALL_LABELS)}
-    if score is not None:
+    if choose:
         model.training["selection"] = {
             "criterion": "every class's tnr >= 0.96, then the weakest class's tpr, then the mean tpr, "
                          "on validation streams",
-            "validation": {"per_class": len(validation) // len(ALL_LABELS), "seed": seed + 1000},
+            "validation": {"per_class": val_per_class, "seed": seed + 1000},
             "chosen_random_state": seed + k,
             "candidates": [{"random_state": seed + j, "all_tnr_at_least_0.96": sc[0],
                             "min_tpr": round(sc[1], 4), "mean_tpr": round(sc[2], 4)}
-                           for sc, j, _, _ in sorted(ranked, key=lambda r: r[1])]}
+                           for sc, j, _ in ranked]}
     model.metrics.update({
         "heldout_synthetic_recognition_accuracy": rec["accuracy"],
         "heldout_synthetic_streams": {"repeats": eval_repeats, "seed": seed + 2000,
