@@ -66,6 +66,9 @@ COPY static ./static
 COPY openapi ./openapi
 
 # Editable install: the dashboard (static/) and openapi/ are served from this folder, beside the code.
+# The online detector's kernels are compiled here, into numba's cache beside them, so that a container
+# does not compile them at each start (on another CPU model numba compiles them again, into the
+# user's cache).
 RUN pip install --upgrade pip setuptools wheel \
     && pip install -e . \
     && ORT="${ONNXRUNTIME:-$ONNXRUNTIME_PACKAGE}" \
@@ -73,7 +76,8 @@ RUN pip install --upgrade pip setuptools wheel \
            pip uninstall -y onnxruntime && pip install "$ORT"; \
        fi \
     && python -c "import onnxruntime as ort, cv2; print('variant ${VARIANT}: onnxruntime', ort.__version__, ort.get_available_providers(), 'opencv', cv2.__version__)" \
-    && gesturelets --help >/dev/null
+    && gesturelets --help >/dev/null \
+    && python -c "from gesturelets.recognition.model_io import load_default_model; from gesturelets.recognition.online import warm_up; print('online detector compiled in %.1f s' % warm_up(load_default_model()))"
 
 RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/gesturelets gesturelets \
     && mkdir -p /data \

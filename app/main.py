@@ -2,7 +2,9 @@
 
 Startup (lifespan): open storage (SQLite WAL under ``GESTURE_DATA_DIR``), mark jobs interrupted by a
 restart failed, start the job runners, install the shipped default gesture model on first run and
-load the active model into ``app.state.active_model`` (streams read it per frame). The streaming
+load the active model into ``app.state.active_model`` (streams read it per frame) and compile the online
+detector's kernels for it in a background thread (a first stream would otherwise wait for the
+compiler, seconds once per installation; later starts load them from numba's cache). The streaming
 helper's routers (``app/routers/stream.py``, ``app/routers/sources.py``) are included when present.
 The dashboard (``static/``) is served at ``/``.
 """
@@ -12,6 +14,7 @@ import importlib
 import logging
 import os
 import shutil
+import threading
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -98,6 +101,23 @@ def load_active_model(storage: Storage, holder: ActiveModel) -> None:
         log.error("could not load the active gesture model %s: %s; activate another one", row["id"], e)
 
 
+def warm_up_detector(holder: ActiveModel) -> threading.Thread | None:
+    """Compile the online detector's kernels for the active model in a background thread."""
+    ref = holder.current
+    if ref is None:
+        return None
+
+    def run():
+        try:
+            from gesturelets.recognition.online import warm_up
+            log.info("online detector ready in %.2f s", warm_up(ref.model))
+        except Exception:  # the first stream compiles them instead
+            log.exception("warming up the online detector failed")
+    thread = threading.Thread(target=run, name="detector-warm-up", daemon=True)
+    thread.start()
+    return thread
+
+
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     settings: Settings = app.state.settings
@@ -111,6 +131,7 @@ async def lifespan(app: FastAPI):
     if not storage.list_models():
         install_default_model(storage, settings)
     load_active_model(storage, app.state.active_model)
+    warm_up_detector(app.state.active_model)
     app.state.streaming_enabled = True
     try:
         yield

@@ -7,14 +7,15 @@ threshold ("armed") and for how many frames the score has been negative since.
 * the descriptor is computed incrementally for the frame two steps back (the centred 5-frame window
   needs frames t-2..t+2), so ``emitted >= end + 1``. Each track keeps a ring of its last five valid
   frames (hip-centred joints, scale, frame id); the window's centre frame gets the operations of
-  :func:`~.descriptor.window_features` (P block, both derivative kernels as one small matrix
-  product, divided by the scale), then the block weights: the values are the batch descriptor's,
-  bit for bit. A track whose neck and hip centre have been seen and whose ring is full takes a
-  short path (never-seen joints on the hip centre, the torso as scale); any other frame takes the
-  general path, built from the batch helpers (:mod:`.descriptor`). One person takes a lane of its
-  own on views and buffers made once per track (per-call numpy overhead is most of the cost);
-* nearest words by one matrix product for all tracks (``-2·C`` precomputed, word norms added in
-  place, two ``argmin`` for the paper's m = 2); scores by a gather of the per-word table;
+  :func:`~.descriptor.window_features` (P block, both derivative kernels, divided by the scale),
+  then the block weights: the values are the batch descriptor's. A track whose neck and hip centre
+  have been seen and whose ring is full takes a short path (never-seen joints on the hip centre,
+  the torso as scale); any other frame takes the general path, built from the batch helpers
+  (:mod:`.descriptor`);
+* the short path of the usual descriptor (weighted blocks, no joint angles) is compiled
+  (:mod:`.online_kernels`): pose to canonical joints, the ring, the descriptor, its nearest words
+  and their soft-weighted word-table terms in one call for all its tracks, because per-call numpy
+  overhead was most of the cost; other descriptors take the same steps in numpy (:meth:`_Rings.push_fast`);
 * the Kadane state of a track is a few short Python lists: with a handful of classes plain float
   arithmetic costs less than a numpy call, and it is the same IEEE double arithmetic;
 * ``vanilla`` emits when the run crosses the threshold; ``neutral`` / ``generated`` arm then and emit
@@ -44,61 +45,11 @@ import numpy as np
 from .descriptor import (_KERNELS, HIP, N_ANGLES, N_ARM, NECK, arm_block, arm_indices, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
                          _scale_candidate, _wrap, block_slices, canonical_coords, weight_vector)
 from .joints import get_joint_set
+from .online_kernels import canonical_into, soft_terms, steady_frame
 
-__all__ = ["Detection", "DetectionCore", "OnlineDetector", "widen"]
+__all__ = ["Detection", "DetectionCore", "OnlineDetector", "warm_up", "widen"]
 
 _NAN = np.float64(np.nan)  # a float64 scalar: np.where(mask, float32 array, _NAN) gives float64
-
-
-class _OneBlasThread:
-    """Run a block with one BLAS thread: the per-frame matrix products are tiny, and OpenBLAS's
-    threads only spin against each other (8x slower on a busy 2-core machine). Reading the thread
-    count is one C call; it is only changed (and restored) when it is not 1 already."""
-
-    def __init__(self):
-        self.libs = []
-        try:
-            from threadpoolctl import ThreadpoolController
-            for lib in ThreadpoolController().lib_controllers:
-                if lib.user_api != "blas":
-                    continue
-                get, put = lib.get_num_threads, lib.set_num_threads
-                if type(lib).__name__ == "OpenBLASController" and getattr(lib, "threading_layer", "") != "openmp":
-                    try:  # the C functions themselves (threadpoolctl resolves the build's symbol prefix)
-                        fn = lib._get_symbol("openblas_get_num_threads")
-                        fs = lib._get_symbol("openblas_set_num_threads")
-                    except Exception:
-                        fn = fs = None
-                    if fn is not None and fs is not None and fn() == get():
-                        get, put = fn, fs
-                self.libs.append((lib, get, put))
-        except Exception:  # threadpoolctl missing or unable to inspect: run as is
-            self.libs = []
-        # the per-frame products are numpy's: where numpy brings its own BLAS (a wheel's numpy.libs),
-        # another one (scipy's) needs no guarding, and one library to check costs less per frame
-        own = [entry for entry in self.libs if "numpy" in Path(str(entry[0].filepath)).parent.name]
-        if own:
-            self.libs = own
-
-    def enter(self) -> list:
-        saved = []
-        for _, get, put in self.libs:
-            n = get()
-            if n != 1:
-                put(1)
-                saved.append((put, n))
-        return saved
-
-    @staticmethod
-    def leave(saved: list):
-        for put, n in saved:
-            put(n)
-
-    def __enter__(self):
-        self._saved = self.enter()
-
-    def __exit__(self, *exc):
-        self.leave(self._saved)
 
 
 @dataclass
@@ -402,7 +353,7 @@ class _Rings:
 
     ``steady`` holds the slots with two valid frames whose neck and hip centre have been seen (so
     the torso gives the scale and never-seen joints sit on the hip centre): they take
-    :meth:`push_fast`; other slots (and any frame the short path cannot take, such as a degenerate
+    :meth:`push_compiled` (the usual descriptor) or :meth:`push_fast`; other slots (and any frame the short path cannot take, such as a degenerate
     torso) take :meth:`push_slow`, the general path."""
 
     def __init__(self, est, capacity: int = 8):
@@ -438,6 +389,18 @@ class _Rings:
             self.width = self.dim
         self.steady: set[int] = set()
         self.complete: set[int] = set()  # slots whose every joint has been seen
+        # the compiled short path (online_kernels.steady_push) takes the usual descriptor: weighted
+        # blocks, no joint angles; any other takes push_fast (the same steps in numpy)
+        self.compiled = self.weighted and not self.angles and self.fast_scale
+        if self.compiled:
+            self._layout = np.array([self.nq, self.scol, self.ccol, self.fcol, self.np], dtype=np.int64)
+            self._smoothing = np.array([self.a, self.b])
+            arm_j, arm_s = (self._arm_joint, self._arm_shoulder) if self.arm else ([], [])
+            self._arm_j = np.asarray(arm_j, dtype=np.int64)
+            self._arm_s = np.asarray(arm_s, dtype=np.int64)
+            self._w64 = np.ascontiguousarray(self.w, dtype=np.float64)
+            self._raw = np.empty(self.width)
+            self._out: dict[int, tuple] = {}  # push_compiled's buffers per number of slots, made on first use
         self._alloc(capacity)
 
     def _alloc(self, cap: int):
@@ -560,56 +523,28 @@ class _Rings:
         win = ring[:, :5]
         return self.window(win, n), win[:, 2, self.fcol]
 
-    def _slot_views(self, slot: int) -> tuple:
-        v = self._views.get(slot)
-        if v is None:
-            last, ring = self.last[slot], self.ring[slot]
-            q = ring[5, :self.nq].reshape(15, self.D)
-            raw = np.zeros(self.dim if not self.weighted else self.width)
-            v = self._views[slot] = (
-                last, last[HIP:HIP + 1], last[HIP], ring, ring[:5], ring[1:], ring[5], q, q[HIP], q[NECK],
-                ring[2, :self.np], ring[:5, :self.nq], raw, raw[:self.np],
-                raw[self.np:self.np + 2 * self.nq].reshape(2, self.nq), raw[self.np:self.np + 2 * self.nq],
-                np.empty((1, len(raw)), dtype=np.float32),
-                raw[self.np + 2 * self.nq:self.np + 2 * self.nq + N_ARM * self.D] if self.arm else None)
-        return v
-
-    def push_one(self, slot: int, can: np.ndarray, fid: int, complete: bool, check: bool):
-        """:meth:`push_fast` for one slot (``can`` (15, D)), on views made once per slot.
-        Returns (descriptor (1, width), frame id) or None."""
-        (last, hip1, hip, ring, ring_old, ring_new, new, q, q_hip, q_neck, pwin, qwin, raw, raw_p, raw_der2,
-         raw_der, d32, raw_arm) = self._views.get(slot) or self._slot_views(slot)
-        np.copyto(last, can, where=can[:, :1] == can[:, :1])
-        np.subtract(last, hip1, out=q)
-        q_hip[...] = hip
-        if not complete:
-            unseen = last != last
-            np.copyto(q, 0.0, where=unseen)
-            if check and not unseen.any():
-                self.complete.add(slot)
-        t2 = 0.0
-        for v in q_neck.tolist():
-            t2 += v * v
-        torso = math.sqrt(t2)
-        if not torso > 1e-9:
-            return None
-        new[self.scol] = self.a * torso + self.b * float(ring[4, self.scol])
-        new[self.ccol] = torso
-        new[self.fcol] = fid
-        if self.angles:
-            filled = last if complete else np.where(unseen, hip1, last)
-            new[self.acol:self.acol + N_ANGLES] = _angles(filled)
-        ring_old[...] = ring_new
-        if self.angles or not self.weighted:
-            return self.window(ring_old[None], 1), float(ring[2, self.fcol])
-        # window() for one slot, into a buffer: the same operations
-        sc = float(ring[2, self.scol])
-        np.divide(pwin, sc, out=raw_p)
-        np.matmul(_KERNELS, qwin, out=raw_der2)
-        raw_der *= 1.0 / sc
-        if self.arm:  # arm_block on the flat P row
-            np.subtract(raw_p.take(self._arm_joint), raw_p.take(self._arm_shoulder), out=raw_arm)
-        return np.multiply(raw, self.w, out=d32, casting="same_kind"), float(ring[2, self.fcol])
+    def push_compiled(self, slots: list, poses: np.ndarray, take: np.ndarray, fid: int, scoring: tuple):
+        """:meth:`push_fast` and the scoring of its descriptors in one compiled call
+        (:func:`.online_kernels.steady_frame`), from the raw poses ``poses`` (n, J, C) of the steady
+        ``slots`` (``take``: the canonical gather, ``scoring``: the word arrays and the (n, CL + 1)
+        output rows). Returns (ok list, descriptors, frame ids, rows, canonical coordinates): the rows
+        are those of the ok slots, in order; a slot not ok (a degenerate torso) had only ``last``
+        changed and takes :meth:`push_slow` with its coordinates."""
+        n = len(slots)
+        bufs = self._out.get(n)
+        if bufs is None:
+            bufs = self._out[n] = (np.empty((n, 15, self.D)), np.empty(n, dtype=np.int64),
+                                   np.empty((n, self.width), dtype=np.float32), np.empty(n), np.empty(n, dtype=np.bool_))
+        can, ix, d, ids, ok = bufs
+        if n == 1:
+            ix[0] = slots[0]
+        else:
+            ix[:] = slots
+        k = steady_frame(np.ascontiguousarray(poses, dtype=np.float64).reshape(n, -1), take, can, ix, float(fid),
+                         self.last, self.ring, self._layout, self._smoothing, _KERNELS, self._arm_j, self._arm_s,
+                         self._w64, self._raw, d, ids, ok, *scoring)
+        okl = [True] * n if k == n else ok.tolist()
+        return okl, d[:k], ids[:k], scoring[-1][:k], can
 
     # -- the general path --------------------------------------------------------------------------
     def push_slow(self, slots: list, can: np.ndarray, fid: int):
@@ -715,14 +650,10 @@ class OnlineDetector:
         self._b = est.b_
         self._bias = np.asarray(est.b_, dtype=np.float64).tolist()
         cb = est.codebook_
-        # |x - c|² - |x|² = |c|² - 2 x·c: one product with -2·C (exact: a power of two), norms added in place
+        # |x - c|² - |x|² = |c|² - 2 x·c: -2·C is exact (a power of two)
         self._cm2 = np.ascontiguousarray(-2.0 * cb.centres_t, dtype=np.float32)
         self._norms = cb.norms
-        self._centres_t = cb.centres_t
-        self._sigma2 = cb.sigma2
         self._two_sigma2 = 2.0 * cb.sigma2
-        self._inv_two_sigma2 = -1.0 / self._two_sigma2
-        self._inf32 = np.float32(np.inf)
         self._m = max(1, min(int(est.neighbours), cb.size))
         js = get_joint_set(est.joint_set)
         self._joint_set = js.name
@@ -734,9 +665,10 @@ class OnlineDetector:
         for C in (3, 4):
             src = np.stack([i1, i2])[:, :, None] * C  # (2, 15, 1)
             xy = src + np.arange(C - 1)
-            self._flat_take[C] = np.concatenate([xy.ravel(), (np.broadcast_to(src, xy.shape) + C - 1).ravel()])
-        self._one_thread = _OneBlasThread()
-        self._one_can: dict = {}
+            self._flat_take[C] = np.concatenate([xy.ravel(), (np.broadcast_to(src, xy.shape) + C - 1).ravel()]).astype(np.int64)
+        D = int(est.dim_)
+        # poses the compiled lane reads as they come (the canonical gather; not the pinhole projection)
+        self._compiled_shape = (self._J, D + 1) if D == 2 or self._use_3d else None
         self._trace = None  # a list: every scored step appends (slots, frame ids, scores, descriptors) (tests)
         self.reset()
 
@@ -752,9 +684,8 @@ class OnlineDetector:
     def _alloc_rows(self, n: int):
         CL = self._table.shape[1]
         self._row = np.ones((n, CL + 1), dtype=np.float32)  # word-table terms | 1 (the step count)
-        self._rowsi = np.arange(n)
-        dist = np.empty((1, self._cm2.shape[1]), dtype=np.float32)
-        self._one = (dist, dist[0], self._row[0, :CL], np.empty(CL, dtype=np.float32))
+        self._scoring_args = (self._cm2, self._norms, self._two_sigma2, self._table,
+                              np.empty((n, self._cm2.shape[1]), dtype=np.float32), np.empty(self._m, dtype=np.int64))
 
     @property
     def tracks(self) -> list[int]:
@@ -778,7 +709,7 @@ class OnlineDetector:
 
     def _canonical(self, arr: np.ndarray) -> np.ndarray:
         """``(n, J, C)`` poses -> ``(n, 15, D)`` float64, as :func:`~.descriptor.canonical_coords`
-        (one gather of both sources' coordinates and scores per canonical joint, then their mean)."""
+        (per canonical joint the mean of its two sources, compiled: :func:`.online_kernels.canonical_into`)."""
         if arr.ndim != 3 or arr.shape[1] != self._J or arr.shape[2] not in (3, 4):
             raise ValueError(f"poses must have shape ({self._J}, 3|4) for joint set {self._joint_set!r}, "
                              f"got {arr.shape[1:]}")
@@ -786,107 +717,25 @@ class OnlineDetector:
         if C == 4 and not self._use_3d:  # camera space: the pinhole projection
             can = canonical_coords(arr, self._joint_set, False)
         else:
-            h = 30 * (C - 1)
-            t = arr.reshape(n, -1).take(self._flat_take[C], axis=1)  # coordinates | their scores
-            xyz = np.where(t[:, h:] > 0, t[:, :h], _NAN)
-            can = xyz[:, :h // 2]
-            can += xyz[:, h // 2:]
-            can *= 0.5
-            can = can.reshape(n, 15, C - 1)
+            can = np.empty((n, 15, C - 1))
+            canonical_into(np.ascontiguousarray(arr, dtype=np.float64).reshape(n, -1), self._flat_take[C], can)
         if can.shape[2] != self._rings.D:
             raise ValueError(f"the model takes {self._rings.D}D joints, these poses give {can.shape[2]}D")
         return can
 
-    def _canonical_one(self, p) -> np.ndarray:
-        """:meth:`_canonical` of one ``(J, C)`` pose, into a buffer: ``(15, D)``."""
-        a = np.asarray(p)
-        shape = a.shape
-        if len(shape) != 2 or shape[0] != self._J or shape[1] not in (3, 4) or (shape[1] == 4 and not self._use_3d):
-            return self._canonical(a[None])[0]
-        h = 30 * (shape[1] - 1)
-        bufs = self._one_can.get(h)
-        if bufs is None:
-            xyz = np.empty(h)
-            can = np.empty(h // 2)
-            bufs = self._one_can[h] = (xyz, xyz[:h // 2], xyz[h // 2:], can, can.reshape(15, shape[1] - 1))
-        xyz, xa, xb, can, can3 = bufs
-        if can3.shape[1] != self._rings.D:
-            raise ValueError(f"the model takes {self._rings.D}D joints, these poses give {can3.shape[1]}D")
-        t = a.reshape(-1).take(self._flat_take[shape[1]])  # coordinates | their scores
-        xyz.fill(np.nan)
-        np.copyto(xyz, t[:h], where=t[h:] > 0)
-        np.add(xa, xb, out=can)
-        can *= 0.5
-        return can3
-
     def _score(self, d: np.ndarray) -> np.ndarray:
         """Soft-assigned word-table terms of descriptors ``d``: ``(n, C + L + 1)`` float32, the class
         terms (scores less the SVM bias), the probability terms and a last column of ones (a view
-        of a buffer: use it before the next call)."""
-        n = len(d)
-        m = self._m
-        if n == 1 and m > 2:  # as below, on buffers and scalars; the words' order does not change their sum
-            dist, d0, r0, tmp = self._one
-            np.dot(d, self._cm2, out=dist)
-            d0 += self._norms
-            idx, dd = [0] * m, [0.0] * m
-            nearest, value, inf = d0.argmin, d0.item, self._inf32
-            for j in range(m):  # successive minima: a few cost less than a partition of K words
-                i = nearest()
-                idx[j] = i
-                dd[j] = value(i)
-                d0[i] = inf
-            v, k = dd[0], self._inv_two_sigma2
-            w = [math.exp((x - v) * k) for x in dd]
-            t = 1.0 / sum(w)
-            np.dot(np.array([x * t for x in w], dtype=np.float32), self._table.take(idx, 0), out=r0)
-            return self._row[:1]
-        if n == 1 and m == 2:  # as below, on scalars and buffers
-            dist, d0, r0, tmp = self._one
-            np.dot(d, self._cm2, out=dist)
-            d0 += self._norms
-            i1 = int(d0.argmin())
-            v1 = d0[i1]
-            d0[i1] = np.inf
-            i2 = int(d0.argmin())
-            e = np.exp((v1 - d0[i2]) / self._two_sigma2)
-            den = e + 1.0
-            np.multiply(self._table[i1], 1.0 / den, out=r0)
-            np.multiply(self._table[i2], e / den, out=tmp)
-            r0 += tmp
-            return self._row[:1]
+        of a buffer: use it before the next call). Compiled: :func:`.online_kernels.soft_terms`."""
+        scoring = self._scoring(len(d))
+        soft_terms(np.ascontiguousarray(d, dtype=np.float32), *scoring)
+        return scoring[-1]
+
+    def _scoring(self, n: int) -> tuple:
+        """The word arrays, scratch and the first ``n`` output rows, as the kernels take them."""
         if n > len(self._row):
             self._alloc_rows(2 * n)
-        dist = np.dot(d, self._cm2)
-        dist += self._norms
-        row = self._row[:n]
-        CL = row.shape[1] - 1
-        rows = self._rowsi[:n]
-        if m == 2:  # the paper's m: two argmins, weights as Codebook.soft_weights (float32)
-            i1 = dist.argmin(axis=1)
-            v1 = dist[rows, i1]
-            dist[rows, i1] = np.inf
-            i2 = dist.argmin(axis=1)
-            e = np.exp((v1 - dist[rows, i2]) / self._two_sigma2)  # exp(-(d2 - d1) / 2σ²); the nearest's is 1
-            den = e + 1.0
-            g1 = self._table[i1]
-            g2 = self._table[i2]
-            g1 *= (1.0 / den)[:, None]
-            g2 *= (e / den)[:, None]
-            np.add(g1, g2, out=row[:, :CL])
-        elif m == 1:
-            row[:, :CL] = self._table[dist.argmin(axis=1)]
-        else:
-            r = rows[:, None]
-            idx = np.argpartition(dist, m - 1, axis=1)[:, :m]
-            dd = dist[r, idx]
-            o = np.argsort(dd, axis=1)
-            idx = idx[r, o]
-            dd = dd[r, o]
-            w = np.exp(-(dd - dd[:, :1]) / (2.0 * self._sigma2))
-            w = (w / w.sum(axis=1, keepdims=True)).astype(np.float32)
-            np.sum(w[:, :, None] * self._table[idx], axis=1, out=row[:, :CL])
-        return row
+        return self._scoring_args + (self._row[:n],)
 
     def _wrap(self, events, slot_to_track) -> list[Detection]:
         out = []
@@ -904,28 +753,14 @@ class OnlineDetector:
     def update(self, frame_index: int, poses: dict) -> list[Detection]:
         """Feed one frame: ``poses`` maps track id -> ``(J, C)`` pose in the model's joint set
         (absent tracks are simply not updated). Returns the detections emitted at this frame."""
-        libs = self._one_thread.libs
-        if len(libs) == 1:  # the usual case, inline
-            _, get, put = libs[0]
-            n0 = get()
-            if n0 == 1:
-                return self._update(int(frame_index), poses)
-            put(1)
-            try:
-                return self._update(int(frame_index), poses)
-            finally:
-                put(n0)
-        saved = self._one_thread.enter()
-        try:
-            return self._update(int(frame_index), poses)
-        finally:
-            if saved:
-                self._one_thread.leave(saved)
+        return self._update(int(frame_index), poses)
 
-    def _step(self, slot_list: list, d: np.ndarray, fids: np.ndarray, emitted: int, one_by_one: bool = False) -> list:
+    def _step(self, slot_list: list, d: np.ndarray, fids: np.ndarray, emitted: int, one_by_one: bool = False,
+              row: np.ndarray | None = None) -> list:
         """Score descriptors ``d`` (one row per slot of ``slot_list``, or, ``one_by_one``, successive
-        frames of the one slot) and step the detection core."""
-        row = self._score(d)
+        frames of the one slot; ``row``: their terms, when already scored) and step the detection core."""
+        if row is None:
+            row = self._score(d)
         if self._trace is not None:
             self._trace.append((list(slot_list) * (len(d) if one_by_one else 1), np.array(fids, dtype=np.int64),
                                 row[:, :self.C] + self._b, np.array(d)))
@@ -942,28 +777,31 @@ class OnlineDetector:
         return events
 
     def _update(self, f: int, poses: dict) -> list[Detection]:
-        out: list[Detection] = []
         n = len(poses)
-        if n == 1:  # one person (the usual case): the same steps on one slot's views and buffers
+        if not n:
+            return self._check_idle(f, [])
+        rings = self._rings
+        slots_of = self._slots
+        if n == 1:  # one person (the usual case): no stacking, no sorting
             for t, p in poses.items():
-                slot = self._slots.get(t)
+                slot = slots_of.get(t)
             if slot is None:
                 slot = self._slot(int(t))
-            can = self._canonical_one(p)
-            self._last_seen[slot] = f
-            rings = self._rings
-            res = None
-            if slot in rings.steady:
-                res = rings.push_one(slot, can, f, slot in rings.complete, not f & 7)
-            if res is not None:
-                events = self._step([slot], res[0], [res[1]], f)
-            else:
-                ready, d, fids = rings.push_slow([slot], can[None], f)
-                events = self._step([slot], d, fids, f) if d is not None else None
-            if events:
-                out = self._wrap(events, {s: t for t, s in self._slots.items()})
-        elif n:
-            slots_of = self._slots
+            sl = [slot]
+            arr = np.asarray(p)[None]
+            if slot in rings.steady and rings.compiled and arr.shape[1:] == self._compiled_shape:
+                self._last_seen[slot] = f
+                ok, d, fids, row, can = rings.push_compiled(sl, arr, self._flat_take[arr.shape[2]], f,
+                                                            self._scoring(1))
+                if len(d):
+                    events = self._step(sl, d, fids, f, row=row)
+                    out = self._wrap(events, {s: t for t, s in slots_of.items()}) if events else []
+                    return self._check_idle(f, out)
+                ready, d, fids = rings.push_slow(sl, can, f)  # a degenerate torso: the general path
+                events = self._step(sl, d, fids, f) if d is not None else None
+                out = self._wrap(events, {s: t for t, s in slots_of.items()}) if events else []
+                return self._check_idle(f, out)
+        else:
             tracks = list(poses)
             sl = []
             for t in tracks:
@@ -974,40 +812,61 @@ class OnlineDetector:
                 sl = [sl[i] for i in order]
                 tracks = [tracks[i] for i in order]
             arr = np.stack([np.asarray(poses[t]) for t in tracks])
-            can = self._canonical(arr)
-            seen = self._last_seen
-            for s in sl:
-                seen[s] = f
-            rings = self._rings
-            if rings.steady.issuperset(sl):
-                fast, slow = sl, None
+        seen = self._last_seen
+        for s in sl:
+            seen[s] = f
+        steady = rings.steady
+        fast = [i for i, s in enumerate(sl) if s in steady]
+        slow = [i for i, s in enumerate(sl) if s not in steady] if len(fast) < n else []
+        parts = []  # (slots, descriptors, frame ids, rows or None)
+        can = None
+        if fast:
+            fs = sl if not slow else [sl[i] for i in fast]
+            fa = arr if not slow else arr[fast]
+            if rings.compiled and arr.shape[1:] == self._compiled_shape:
+                ok, d, fids, row, fcan = rings.push_compiled(fs, fa, self._flat_take[arr.shape[2]], f,
+                                                             self._scoring(len(fs)))
+                if len(d):
+                    parts.append(([s for s, o in zip(fs, ok) if o], d, fids, row))
+                if len(d) < len(fs):  # a degenerate torso: those take the general path
+                    miss = [j for j, o in enumerate(ok) if not o]
+                    slow, can = [fast[j] for j in miss], fcan[miss]
             else:
-                steady = rings.steady
-                fast = [i for i, s in enumerate(sl) if s in steady]
-                slow = [i for i, s in enumerate(sl) if s not in steady]
-            parts = []
-            if fast:
-                fs = fast if slow is None else [sl[i] for i in fast]
-                res = rings.push_fast(_as_index(fs), len(fs), can if slow is None else can[fast], f,
+                can = self._canonical(arr)
+                res = rings.push_fast(_as_index(fs), len(fs), can if not slow else can[fast], f,
                                       rings.complete.issuperset(fs), not f & 7)
                 if res is None:  # a frame the short path cannot take: all through the general one
                     slow = list(range(n))
                 else:
-                    parts.append((fs, res[0], res[1]))
-            if slow:
-                ss = [sl[i] for i in slow]
-                ready, d, fids = rings.push_slow(ss, can[slow] if len(slow) < n else can, f)
-                if d is not None:
-                    parts.append(([s for s, r in zip(ss, ready.tolist()) if r], d, fids))
-            if len(parts) == 2:  # one product for all, in slot order (as the rows come when all is slow)
-                rs = parts[0][0] + parts[1][0]
-                order = sorted(range(len(rs)), key=rs.__getitem__)
-                parts = [([rs[i] for i in order], np.concatenate([parts[0][1], parts[1][1]])[order],
-                          np.concatenate([parts[0][2], parts[1][2]])[order])]
-            if parts:
-                events = self._step(*parts[0], f)
-                if events:
-                    out = self._wrap(events, {s: t for t, s in slots_of.items()})
+                    parts.append((fs, res[0], res[1], None))
+                    can = can[slow] if slow else None
+        elif slow:
+            can = self._canonical(arr)
+        if slow:
+            if can is None or len(can) != len(slow):
+                can = self._canonical(arr[slow])
+            ss = [sl[i] for i in slow]
+            ready, d, fids = rings.push_slow(ss, can, f)
+            if d is not None:
+                parts.append(([s for s, r in zip(ss, ready.tolist()) if r], d, fids, None))
+        if len(parts) == 2:  # one scoring and one core step for all, in slot order
+            # (the rows are views of one buffer: copy each before the next scoring)
+            parts = [(ps, d, fids, row.copy()) if row is not None else (ps, d, fids, row) for ps, d, fids, row in parts]
+            parts = [(ps, d, fids, self._score(d).copy()) if row is None else (ps, d, fids, row) for ps, d, fids, row in parts]
+            rs = parts[0][0] + parts[1][0]
+            order = sorted(range(len(rs)), key=rs.__getitem__)
+            parts = [([rs[i] for i in order], *(np.concatenate([parts[0][k], parts[1][k]])[order] for k in (1, 2, 3)))]
+        out: list[Detection] = []
+        if parts:
+            ps, d, fids, row = parts[0]
+            events = self._step(ps, d, fids, f, row=row)
+            if events:
+                out = self._wrap(events, {s: t for t, s in slots_of.items()})
+        return self._check_idle(f, out)
+
+    def _check_idle(self, f: int, out: list) -> list[Detection]:
+        """Every quarter of ``max_idle_frames``: drop the tracks not seen for longer (their last
+        detections join ``out``)."""
         if f >= self._next_idle_check and self.max_idle_frames >= 0:
             self._next_idle_check = f + 1 + self.max_idle_frames // 4
             idle = [t for t, s in self._slots.items() if f - self._last_seen[s] > self.max_idle_frames]
@@ -1021,17 +880,12 @@ class OnlineDetector:
         slot = self._slots.get(track_id)
         if slot is None:
             return []
-        saved = self._one_thread.enter()
-        try:
-            events = []
-            last = int(self._last_seen[slot])
-            d, ids = self._rings.flush(slot)
-            if d is not None:  # scored together, stepped one after the other
-                events += self._step([slot], d, ids, last, one_by_one=True)
-            events += self._core.finish(slot, last)
-        finally:
-            if saved:
-                self._one_thread.leave(saved)
+        events = []
+        last = int(self._last_seen[slot])
+        d, ids = self._rings.flush(slot)
+        if d is not None:  # scored together, stepped one after the other
+            events += self._step([slot], d, ids, last, one_by_one=True)
+        events += self._core.finish(slot, last)
         out = self._wrap(events, {slot: track_id})
         del self._slots[track_id]
         self._rings.reset_slot(slot)
@@ -1052,3 +906,21 @@ def _as_index(slots: list):
     if b - a == len(slots) - 1 and (len(slots) < 3 or all(y - x == 1 for x, y in zip(slots, slots[1:]))):
         return slice(a, b + 1)
     return np.asarray(slots)
+
+
+def warm_up(model) -> float:
+    """Compile the online detector's kernels for ``model`` (numba keeps them in its cache, so later
+    processes only load them): a throwaway detector sees a few frames of one, then two made-up people.
+    Returns the seconds it took. The service calls it at start-up, so that the first stream does not
+    wait for the compiler (several seconds, once per installation)."""
+    import time
+
+    t0 = time.perf_counter()
+    det = OnlineDetector(model, max_idle_frames=-1)
+    J, C = det._compiled_shape or (det._J, 3)
+    rng = np.random.default_rng(0)
+    people = [np.concatenate([rng.uniform(50.0, 250.0, (J, C - 1)), np.ones((J, 1))], axis=1) for _ in range(2)]
+    for f in range(12):
+        det.update(f, {0: people[0]} if f < 6 else {0: people[0], 1: people[1]})
+    det.flush()
+    return time.perf_counter() - t0

@@ -103,7 +103,9 @@ def test_descriptors_and_scores_equal_batch(model, tracks, together):
         frames = np.flatnonzero(valid)
         assert sorted(got[t]) == [st + int(i) for i in frames], f"track {t}: frames scored"
         online_d = np.stack([got[t][st + int(i)][1] for i in frames])
-        np.testing.assert_array_equal(online_d, ref)  # bit for bit
+        # the batch operations in the batch order (bit for bit where the CPU fuses multiply-adds as
+        # BLAS does; one float32 ulp allowed for a CPU where numpy's matmul and the kernel differ)
+        np.testing.assert_array_max_ulp(online_d, ref, maxulp=1)
         # scores: the batch formula on each row (float32 rounding apart: Codebook.nearest adds |x|²
         # before the soft weights, and several people share one product)
         rows = [est.codebook_.assign(ref[i:i + 1], int(est.neighbours)) for i in range(len(ref))]

@@ -1,0 +1,216 @@
+"""The online detector's per-frame arithmetic, compiled (numba): canonical joints from a pose, the
+descriptor ring's push for a steady track, the window's weighted descriptor and its soft-assigned
+word-table terms.
+
+Why compiled: the per-frame work is a few hundred floating-point operations on arrays of 15 joints,
+and in numpy each of its ~40 calls costs more than its arithmetic (the paths in :mod:`.online` that
+call these functions say what each replaces). The operations are the batch ones, in the batch order:
+
+* positions, scale and torso in plain IEEE double arithmetic, nothing fused (as numpy's elementwise
+  ufuncs and Python floats do them);
+* the derivative kernels as a sequence of fused multiply-adds over the five window frames, which is
+  how numpy's ``matmul`` (through OpenBLAS) computes ``_KERNELS @ window``; so the descriptors are the
+  batch ones bit for bit on this kind of CPU, and equal to float32 rounding on any;
+* the word distances in float32 like the batch product (the summation order differs, so scores agree
+  to float32 rounding, as they already did between one row and many).
+
+Functions write into caller-owned buffers and return nothing the caller must allocate."""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["canonical_into", "soft_terms", "steady_frame", "steady_push"]
+
+
+@njit(cache=True, nogil=True)
+def canonical_into(poses, take, out):
+    """``poses`` (n, J·C) float64 flat poses -> ``out`` (n, 15, C - 1): per canonical joint the mean of
+    its two source joints' coordinates (``take``: their flat indices, then those of their scores),
+    NaN where a source's score is not positive."""
+    n = poses.shape[0]
+    h = take.shape[0] // 2  # coordinates of both sources
+    half = h // 2
+    D = out.shape[2]
+    for i in range(n):
+        p = poses[i]
+        for k in range(half):
+            a = p[take[k]] if p[take[h + k]] > 0 else np.nan
+            b = p[take[half + k]] if p[take[h + half + k]] > 0 else np.nan
+            out[i, k // D, k % D] = (a + b) * 0.5
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _derivatives(ring, slot, kernels, nq, inv_scale, raw, offset):
+    """``raw[offset:]`` = both derivative kernels over the window ``ring[slot, :5, :nq]``, times
+    ``inv_scale``: the k-sums as fused multiply-adds from 0 in frame order (BLAS's dgemm order)."""
+    for r in range(2):
+        base = offset + r * nq
+        for k in range(nq):
+            acc = 0.0
+            for t in range(5):
+                acc += kernels[r, t] * ring[slot, t, k]
+            raw[base + k] = acc
+        for k in range(nq):
+            raw[base + k] *= inv_scale
+
+
+@njit(cache=True, nogil=True)
+def steady_push(can, slots, fid, last, ring, layout, smoothing, kernels, arm_joint, arm_shoulder, w,
+                raw, out_d, out_fid, ok):
+    """Push the canonical joints ``can`` (n, 15, D) of steady tracks ``slots`` (n,) at frame ``fid``.
+
+    Per slot: ``last`` (cap, 15, D) the forward-filled joints; ``ring`` (cap, 6, F) the last five
+    valid frames and a scratch row, each ``[q (15·D) | scale | scale measurement | frame id]`` at the
+    columns ``layout`` = (nq, scale column, measurement column, frame column, P width); ``smoothing``
+    = (a, 1 - a) of the scale EMA. For each slot whose torso (neck to hip centre) is not degenerate,
+    ``ok[i]`` is set and ``out_d[i]`` gets the weighted descriptor (``w``) of the window's centre
+    frame (P, both derivatives, the arm block at ``arm_joint`` less ``arm_shoulder``), ``out_fid[i]``
+    its frame id. A slot that is not ok had only ``last`` changed (what the general path does too).
+    ``raw`` is scratch of the descriptor's width."""
+    nq, scol, ccol, fcol, npos = layout[0], layout[1], layout[2], layout[3], layout[4]
+    a, b = smoothing[0], smoothing[1]
+    D = can.shape[2]
+    HIP, NECK = 14, 1
+    n_arm = arm_joint.shape[0]
+    for i in range(can.shape[0]):
+        s = slots[i]
+        for j in range(15):
+            if can[i, j, 0] == can[i, j, 0]:
+                for c in range(D):
+                    last[s, j, c] = can[i, j, c]
+        # the scratch row: joints relative to the hip centre (which itself stays as is), never-seen
+        # joints on the hip centre
+        for j in range(14):
+            for c in range(D):
+                v = last[s, j, c]
+                ring[s, 5, j * D + c] = 0.0 if v != v else v - last[s, HIP, c]
+        for c in range(D):
+            v = last[s, HIP, c]
+            ring[s, 5, HIP * D + c] = 0.0 if v != v else v
+        t2 = 0.0
+        for c in range(D):
+            v = ring[s, 5, NECK * D + c]
+            t2 += v * v
+        torso = np.sqrt(t2)
+        if not torso > 1e-9:
+            ok[i] = False
+            continue
+        ok[i] = True
+        ring[s, 5, scol] = a * torso + b * ring[s, 4, scol]
+        ring[s, 5, ccol] = torso
+        ring[s, 5, fcol] = fid
+        for t in range(5):
+            for k in range(ring.shape[2]):
+                ring[s, t, k] = ring[s, t + 1, k]
+        sc = ring[s, 2, scol]
+        for k in range(npos):
+            raw[k] = ring[s, 2, k] / sc
+        _derivatives(ring, s, kernels, nq, 1.0 / sc, raw, npos)
+        off = npos + 2 * nq
+        for k in range(n_arm):
+            raw[off + k] = raw[arm_joint[k]] - raw[arm_shoulder[k]]
+        for k in range(w.shape[0]):
+            out_d[i, k] = np.float32(raw[k] * w[k])
+        out_fid[i] = ring[s, 2, fcol]
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _distances(d, cm2, norms, dist):
+    """``dist`` (n, K) = ``norms`` + ``d`` (n, width) · ``cm2`` (float32; ``cm2`` is -2 x the word
+    centres, (width, K)). The product is bound by reading ``cm2``: it is read once for all rows, four
+    of its rows per pass."""
+    n, W = d.shape
+    K = dist.shape[1]
+    for i in range(n):
+        for j in range(K):
+            dist[i, j] = norms[j]
+    k = 0
+    while k + 4 <= W:
+        r0, r1, r2, r3 = cm2[k], cm2[k + 1], cm2[k + 2], cm2[k + 3]
+        for i in range(n):
+            x0, x1, x2, x3 = d[i, k], d[i, k + 1], d[i, k + 2], d[i, k + 3]
+            di = dist[i]
+            for j in range(K):
+                di[j] += x0 * r0[j] + x1 * r1[j] + x2 * r2[j] + x3 * r3[j]
+        k += 4
+    while k < W:
+        r = cm2[k]
+        for i in range(n):
+            x = d[i, k]
+            di = dist[i]
+            for j in range(K):
+                di[j] += x * r[j]
+        k += 1
+
+
+@njit(cache=True, nogil=True)
+def _nearest(dist, idx, near):
+    """The ``len(idx)`` smallest entries of ``dist`` into ``near``, ascending, their indices into
+    ``idx``: one pass with an insertion into the short sorted list (ties keep the lower index first,
+    as successive ``argmin`` do)."""
+    m = idx.shape[0]
+    for j in range(m):
+        near[j] = np.inf
+        idx[j] = 0
+    worst = np.inf
+    for k in range(dist.shape[0]):
+        v = dist[k]
+        if v < worst:
+            p = m - 1
+            while p > 0 and v < near[p - 1]:
+                near[p] = near[p - 1]
+                idx[p] = idx[p - 1]
+                p -= 1
+            near[p] = v
+            idx[p] = k
+            worst = near[m - 1]
+
+
+@njit(cache=True, nogil=True)
+def soft_terms(d, cm2, norms, two_sigma2, table, dist, idx, out):
+    """Soft-assigned word-table terms of descriptors ``d`` (n, width) float32 into ``out[:, :CL]``:
+    the ``len(idx)`` nearest words, weighted ``exp(-(d²_j - d²_nearest) / 2σ²)`` and normalised (as
+    :meth:`~.codebook.Codebook.soft_weights`). ``dist`` (rows, K) float32 and ``idx`` (m,) int64 are
+    scratch (``dist`` is replaced for the call when it has fewer rows than ``d``)."""
+    CL = table.shape[1]
+    m = idx.shape[0]
+    near = np.empty(m)
+    n = d.shape[0]
+    if dist.shape[0] < n:
+        dist = np.empty((n, dist.shape[1]), dtype=np.float32)
+    _distances(d, cm2, norms, dist[:n])
+    for i in range(n):
+        _nearest(dist[i], idx, near)
+        v0 = near[0]
+        tot = 0.0
+        for j in range(m):
+            near[j] = np.exp((v0 - near[j]) / two_sigma2)
+            tot += near[j]
+        for c in range(CL):
+            out[i, c] = 0.0
+        for j in range(m):
+            wj = np.float32(near[j] / tot)
+            row = table[idx[j]]
+            for c in range(CL):
+                out[i, c] += wj * row[c]
+
+
+@njit(cache=True, nogil=True)
+def steady_frame(poses, take, can, slots, fid, last, ring, layout, smoothing, kernels, arm_joint, arm_shoulder,
+                 w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, rows):
+    """One frame of steady tracks in one call: :func:`canonical_into` (``poses`` into ``can``),
+    :func:`steady_push`, then :func:`soft_terms` of the ok slots' descriptors, which are moved to the
+    front of ``out_d`` / ``out_fid`` (their terms in ``rows``). Returns how many are ok."""
+    canonical_into(poses, take, can)
+    steady_push(can, slots, fid, last, ring, layout, smoothing, kernels, arm_joint, arm_shoulder, w, raw,
+                out_d, out_fid, ok)
+    k = 0
+    for i in range(slots.shape[0]):
+        if ok[i]:
+            if k != i:
+                out_d[k] = out_d[i]
+                out_fid[k] = out_fid[i]
+            k += 1
+    soft_terms(out_d[:k], cm2, norms, two_sigma2, table, dist, idx, rows)
+    return k
