@@ -42,10 +42,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .descriptor import (_KERNELS, HIP, N_ANGLES, N_ARM, NECK, arm_block, arm_indices, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
+from .descriptor import (_KERNELS, HIP, HIPS_RATIO, N_ANGLES, N_ARM, NECK, SHOULDER_RATIO, arm_block, arm_indices, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
                          _scale_candidate, _wrap, block_slices, canonical_coords, weight_vector)
 from .joints import get_joint_set
-from .online_kernels import canonical_into, soft_terms, steady_frame
+from .online_kernels import canonical_into, pose_frame, soft_terms, track_frame
 
 __all__ = ["Detection", "DetectionCore", "OnlineDetector", "warm_up", "widen"]
 
@@ -389,12 +389,12 @@ class _Rings:
             self.width = self.dim
         self.steady: set[int] = set()
         self.complete: set[int] = set()  # slots whose every joint has been seen
-        # the compiled short path (online_kernels.steady_push) takes the usual descriptor: weighted
-        # blocks, no joint angles; any other takes push_fast (the same steps in numpy)
+        # the usual descriptor (weighted blocks, no joint angles, the torso as scale) is pushed by the
+        # compiled kernels (push_compiled); any other by push_fast / push_slow (the same steps in numpy)
         self.compiled = self.weighted and not self.angles and self.fast_scale
         if self.compiled:
             self._layout = np.array([self.nq, self.scol, self.ccol, self.fcol, self.np], dtype=np.int64)
-            self._smoothing = np.array([self.a, self.b])
+            self._consts = np.array([self.a, self.b, SHOULDER_RATIO, HIPS_RATIO])
             arm_j, arm_s = (self._arm_joint, self._arm_shoulder) if self.arm else ([], [])
             self._arm_j = np.asarray(arm_j, dtype=np.int64)
             self._arm_s = np.asarray(arm_s, dtype=np.int64)
@@ -523,28 +523,29 @@ class _Rings:
         win = ring[:, :5]
         return self.window(win, n), win[:, 2, self.fcol]
 
-    def push_compiled(self, slots: list, poses: np.ndarray, take: np.ndarray, fid: int, scoring: tuple):
-        """:meth:`push_fast` and the scoring of its descriptors in one compiled call
-        (:func:`.online_kernels.steady_frame`), from the raw poses ``poses`` (n, J, C) of the steady
-        ``slots`` (``take``: the canonical gather, ``scoring``: the word arrays and the (n, CL + 1)
-        output rows). Returns (ok list, descriptors, frame ids, rows, canonical coordinates): the rows
-        are those of the ok slots, in order; a slot not ok (a degenerate torso) had only ``last``
-        changed and takes :meth:`push_slow` with its coordinates."""
+    def push_compiled(self, slots: list, poses, take, fid: int, scoring: tuple, can=None):
+        """:meth:`push_slow` and the scoring of the descriptors that are ready, in one compiled call
+        (:func:`.online_kernels.pose_frame`): from the raw poses ``poses`` (n, J, C) of ``slots``
+        (``take``: the canonical gather), or, ``poses`` None, from their canonical coordinates ``can``
+        (n, 15, D). ``scoring``: the word arrays and the (n, CL + 1) output rows. Returns (ready list,
+        descriptors, frame ids, rows), the last three for the ready slots, in order."""
         n = len(slots)
         bufs = self._out.get(n)
         if bufs is None:
             bufs = self._out[n] = (np.empty((n, 15, self.D)), np.empty(n, dtype=np.int64),
                                    np.empty((n, self.width), dtype=np.float32), np.empty(n), np.empty(n, dtype=np.bool_))
-        can, ix, d, ids, ok = bufs
+        cbuf, ix, d, ids, ok = bufs
         if n == 1:
             ix[0] = slots[0]
         else:
             ix[:] = slots
-        k = steady_frame(np.ascontiguousarray(poses, dtype=np.float64).reshape(n, -1), take, can, ix, float(fid),
-                         self.last, self.ring, self._layout, self._smoothing, _KERNELS, self._arm_j, self._arm_s,
-                         self._w64, self._raw, d, ids, ok, *scoring)
-        okl = [True] * n if k == n else ok.tolist()
-        return okl, d[:k], ids[:k], scoring[-1][:k], can
+        state = (ix, float(fid), self.last, self.count, self.ring, self.scale0, self.cand0, self._layout, self._consts,
+                 _KERNELS, self._arm_j, self._arm_s, self._w64, self._raw, d, ids, ok)
+        if poses is not None:
+            k = pose_frame(np.ascontiguousarray(poses, dtype=np.float64).reshape(n, -1), take, cbuf, *state, *scoring)
+        else:
+            k = track_frame(np.ascontiguousarray(can, dtype=np.float64), *state, *scoring)
+        return ([True] * n if k == n else ok.tolist()), d[:k], ids[:k], scoring[-1][:k]
 
     # -- the general path --------------------------------------------------------------------------
     def push_slow(self, slots: list, can: np.ndarray, fid: int):
@@ -789,18 +790,6 @@ class OnlineDetector:
                 slot = self._slot(int(t))
             sl = [slot]
             arr = np.asarray(p)[None]
-            if slot in rings.steady and rings.compiled and arr.shape[1:] == self._compiled_shape:
-                self._last_seen[slot] = f
-                ok, d, fids, row, can = rings.push_compiled(sl, arr, self._flat_take[arr.shape[2]], f,
-                                                            self._scoring(1))
-                if len(d):
-                    events = self._step(sl, d, fids, f, row=row)
-                    out = self._wrap(events, {s: t for t, s in slots_of.items()}) if events else []
-                    return self._check_idle(f, out)
-                ready, d, fids = rings.push_slow(sl, can, f)  # a degenerate torso: the general path
-                events = self._step(sl, d, fids, f) if d is not None else None
-                out = self._wrap(events, {s: t for t, s in slots_of.items()}) if events else []
-                return self._check_idle(f, out)
         else:
             tracks = list(poses)
             sl = []
@@ -815,54 +804,53 @@ class OnlineDetector:
         seen = self._last_seen
         for s in sl:
             seen[s] = f
-        steady = rings.steady
-        fast = [i for i, s in enumerate(sl) if s in steady]
-        slow = [i for i, s in enumerate(sl) if s not in steady] if len(fast) < n else []
-        parts = []  # (slots, descriptors, frame ids, rows or None)
-        can = None
-        if fast:
-            fs = sl if not slow else [sl[i] for i in fast]
-            fa = arr if not slow else arr[fast]
-            if rings.compiled and arr.shape[1:] == self._compiled_shape:
-                ok, d, fids, row, fcan = rings.push_compiled(fs, fa, self._flat_take[arr.shape[2]], f,
-                                                             self._scoring(len(fs)))
-                if len(d):
-                    parts.append(([s for s, o in zip(fs, ok) if o], d, fids, row))
-                if len(d) < len(fs):  # a degenerate torso: those take the general path
-                    miss = [j for j, o in enumerate(ok) if not o]
-                    slow, can = [fast[j] for j in miss], fcan[miss]
-            else:
-                can = self._canonical(arr)
-                res = rings.push_fast(_as_index(fs), len(fs), can if not slow else can[fast], f,
-                                      rings.complete.issuperset(fs), not f & 7)
-                if res is None:  # a frame the short path cannot take: all through the general one
-                    slow = list(range(n))
-                else:
-                    parts.append((fs, res[0], res[1], None))
-                    can = can[slow] if slow else None
-        elif slow:
-            can = self._canonical(arr)
-        if slow:
-            if can is None or len(can) != len(slow):
-                can = self._canonical(arr[slow])
-            ss = [sl[i] for i in slow]
-            ready, d, fids = rings.push_slow(ss, can, f)
-            if d is not None:
-                parts.append(([s for s, r in zip(ss, ready.tolist()) if r], d, fids, None))
-        if len(parts) == 2:  # one scoring and one core step for all, in slot order
-            # (the rows are views of one buffer: copy each before the next scoring)
-            parts = [(ps, d, fids, row.copy()) if row is not None else (ps, d, fids, row) for ps, d, fids, row in parts]
-            parts = [(ps, d, fids, self._score(d).copy()) if row is None else (ps, d, fids, row) for ps, d, fids, row in parts]
-            rs = parts[0][0] + parts[1][0]
-            order = sorted(range(len(rs)), key=rs.__getitem__)
-            parts = [([rs[i] for i in order], *(np.concatenate([parts[0][k], parts[1][k]])[order] for k in (1, 2, 3)))]
+        if rings.compiled:  # every track in one compiled call
+            if arr.shape[1:] == self._compiled_shape:
+                ready, d, fids, row = rings.push_compiled(sl, arr, self._flat_take[arr.shape[2]], f, self._scoring(n))
+            else:  # the pinhole projection (or a shape error) first
+                ready, d, fids, row = rings.push_compiled(sl, None, None, f, self._scoring(n), self._canonical(arr))
+            part = ([s for s, r in zip(sl, ready) if r], d, fids, row) if len(d) else None
+        else:
+            part = self._push_numpy(sl, self._canonical(arr), f)
         out: list[Detection] = []
-        if parts:
-            ps, d, fids, row = parts[0]
+        if part is not None:
+            ps, d, fids, row = part
             events = self._step(ps, d, fids, f, row=row)
             if events:
                 out = self._wrap(events, {s: t for t, s in slots_of.items()})
         return self._check_idle(f, out)
+
+    def _push_numpy(self, sl: list, can: np.ndarray, f: int):
+        """The numpy paths (descriptor forms the kernels do not take): steady slots through
+        :meth:`_Rings.push_fast`, the others through :meth:`_Rings.push_slow`. Returns (slots,
+        descriptors, frame ids, None) of the descriptors that are ready, in slot order, or None."""
+        rings = self._rings
+        n = len(sl)
+        steady = rings.steady
+        fast = [i for i, s in enumerate(sl) if s in steady]
+        slow = [i for i, s in enumerate(sl) if s not in steady] if len(fast) < n else []
+        parts = []
+        if fast:
+            fs = sl if not slow else [sl[i] for i in fast]
+            res = rings.push_fast(_as_index(fs), len(fs), can if not slow else can[fast], f,
+                                  rings.complete.issuperset(fs), not f & 7)
+            if res is None:  # a frame the short path cannot take: all through the general one
+                slow = list(range(n))
+            else:
+                parts.append((fs, res[0], res[1]))
+        if slow:
+            ss = [sl[i] for i in slow]
+            ready, d, fids = rings.push_slow(ss, can[slow] if len(slow) < n else can, f)
+            if d is not None:
+                parts.append(([s for s, r in zip(ss, ready.tolist()) if r], d, fids))
+        if not parts:
+            return None
+        if len(parts) == 2:  # one product for all, in slot order (as the rows come when all is slow)
+            rs = parts[0][0] + parts[1][0]
+            order = sorted(range(len(rs)), key=rs.__getitem__)
+            parts = [([rs[i] for i in order], np.concatenate([parts[0][1], parts[1][1]])[order],
+                      np.concatenate([parts[0][2], parts[1][2]])[order])]
+        return parts[0] + (None,)
 
     def _check_idle(self, f: int, out: list) -> list[Detection]:
         """Every quarter of ``max_idle_frames``: drop the tracks not seen for longer (their last
@@ -922,5 +910,9 @@ def warm_up(model) -> float:
     people = [np.concatenate([rng.uniform(50.0, 250.0, (J, C - 1)), np.ones((J, 1))], axis=1) for _ in range(2)]
     for f in range(12):
         det.update(f, {0: people[0]} if f < 6 else {0: people[0], 1: people[1]})
+    if not det._use_3d:  # camera-space joints (x, y, z, score): the pinhole projection, then the kernels
+        metres = np.concatenate([people[0][:, :2] / 100.0, np.full((J, 1), 2.0), np.ones((J, 1))], axis=1)
+        for f in range(12, 16):
+            det.update(f, {2: metres})
     det.flush()
     return time.perf_counter() - t0

@@ -1,26 +1,27 @@
 """The online detector's per-frame arithmetic, compiled (numba): canonical joints from a pose, the
-descriptor ring's push for a steady track, the window's weighted descriptor and its soft-assigned
-word-table terms.
+push of a track's frame into its descriptor ring (forward fill, scale, fall-backs), the window's
+weighted descriptor and its soft-assigned word-table terms, for all tracks of a frame in one call.
 
 Why compiled: the per-frame work is a few hundred floating-point operations on arrays of 15 joints,
-and in numpy each of its ~40 calls costs more than its arithmetic (the paths in :mod:`.online` that
-call these functions say what each replaces). The operations are the batch ones, in the batch order:
+and in numpy each of its ~40 calls costs more than its arithmetic (the numpy paths in :mod:`.online`,
+kept for the other descriptor forms, show the steps). The operations are the batch ones, in the
+batch order:
 
-* positions, scale and torso in plain IEEE double arithmetic, nothing fused (as numpy's elementwise
-  ufuncs and Python floats do them);
+* positions, scale and fall-backs in plain IEEE double arithmetic, nothing fused (as numpy's
+  elementwise ufuncs and Python floats do them);
 * the derivative kernels as a sequence of fused multiply-adds over the five window frames, which is
   how numpy's ``matmul`` (through OpenBLAS) computes ``_KERNELS @ window``; so the descriptors are the
   batch ones bit for bit on this kind of CPU, and equal to float32 rounding on any;
 * the word distances in float32 like the batch product (the summation order differs, so scores agree
   to float32 rounding, as they already did between one row and many).
 
-Functions write into caller-owned buffers and return nothing the caller must allocate."""
+Functions write into caller-owned buffers."""
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-__all__ = ["canonical_into", "soft_terms", "steady_frame", "steady_push"]
+__all__ = ["canonical_into", "pose_frame", "soft_terms", "track_frame", "track_push"]
 
 
 @njit(cache=True, nogil=True)
@@ -56,53 +57,97 @@ def _derivatives(ring, slot, kernels, nq, inv_scale, raw, offset):
 
 
 @njit(cache=True, nogil=True)
-def steady_push(can, slots, fid, last, ring, layout, smoothing, kernels, arm_joint, arm_shoulder, w,
-                raw, out_d, out_fid, ok):
-    """Push the canonical joints ``can`` (n, 15, D) of steady tracks ``slots`` (n,) at frame ``fid``.
+def _dist(last, s, j, k):
+    """Distance between joints ``j`` and ``k`` of slot ``s`` (NaN where either is unknown)."""
+    t2 = 0.0
+    for c in range(last.shape[2]):
+        v = last[s, j, c] - last[s, k, c]
+        t2 += v * v
+    return np.sqrt(t2)
 
-    Per slot: ``last`` (cap, 15, D) the forward-filled joints; ``ring`` (cap, 6, F) the last five
-    valid frames and a scratch row, each ``[q (15·D) | scale | scale measurement | frame id]`` at the
-    columns ``layout`` = (nq, scale column, measurement column, frame column, P width); ``smoothing``
-    = (a, 1 - a) of the scale EMA. For each slot whose torso (neck to hip centre) is not degenerate,
-    ``ok[i]`` is set and ``out_d[i]`` gets the weighted descriptor (``w``) of the window's centre
-    frame (P, both derivatives, the arm block at ``arm_joint`` less ``arm_shoulder``), ``out_fid[i]``
-    its frame id. A slot that is not ok had only ``last`` changed (what the general path does too).
+
+@njit(cache=True, nogil=True)
+def track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint,
+               arm_shoulder, w, raw, out_d, out_fid, ok):
+    """Push the canonical joints ``can`` (n, 15, D) of tracks ``slots`` (n,) at frame ``fid``: the
+    operations of :meth:`.online._Rings.push_slow` for one slot at a time, in its order.
+
+    Per slot: ``last`` (cap, 15, D) the forward-filled joints; ``count`` the valid frames pushed
+    (at most 3); ``ring`` (cap, 6, F) the last five valid frames and a scratch row, each
+    ``[q (15·D) | scale | scale measurement | frame id]`` at the columns ``layout`` = (nq, scale
+    column, measurement column, frame column, P width); ``scale0`` / ``cand0`` the scale state of a
+    slot with no valid frame yet. ``consts`` = (a, 1 - a, the shoulder and hip-width ratios).
+
+    The scale measurement is the torso (neck to hip centre), else the shoulder width, else the hip
+    width, times their ratio; a never-seen joint sits on the hip centre (the mean of the known joints
+    while the hip centre has never been seen). ``ok[i]`` is set for a slot whose frame two pushes back
+    now has its window: ``out_d[i]`` gets that frame's weighted descriptor (``w``; P, both
+    derivatives, the arm block at ``arm_joint`` less ``arm_shoulder``), ``out_fid[i]`` its frame id.
     ``raw`` is scratch of the descriptor's width."""
     nq, scol, ccol, fcol, npos = layout[0], layout[1], layout[2], layout[3], layout[4]
-    a, b = smoothing[0], smoothing[1]
+    a, b, shoulder_ratio, hips_ratio = consts[0], consts[1], consts[2], consts[3]
     D = can.shape[2]
-    HIP, NECK = 14, 1
+    HIP, NECK, L_SHOULDER, R_SHOULDER, L_HIP, R_HIP = 14, 1, 2, 3, 8, 9
     n_arm = arm_joint.shape[0]
+    F = ring.shape[2]
     for i in range(can.shape[0]):
         s = slots[i]
+        ok[i] = False
         for j in range(15):
             if can[i, j, 0] == can[i, j, 0]:
                 for c in range(D):
                     last[s, j, c] = can[i, j, c]
-        # the scratch row: joints relative to the hip centre (which itself stays as is), never-seen
-        # joints on the hip centre
+        # the scale measurement, as descriptor._scale_candidate
+        m = _dist(last, s, NECK, HIP)
+        if m != m:
+            m = _dist(last, s, L_SHOULDER, R_SHOULDER) * shoulder_ratio
+            if m != m:
+                m = _dist(last, s, L_HIP, R_HIP) * hips_ratio
+        if not m > 1e-9:
+            m = np.nan
+        c0 = count[s]
+        cand = ring[s, 4, ccol] if c0 > 0 else cand0[s]
+        sc = ring[s, 4, scol] if c0 > 0 else scale0[s]
+        if m == m:
+            cand = m
+        if sc != sc:
+            sc = cand
+        sc = a * cand + b * sc
+        cand0[s] = cand
+        scale0[s] = sc
+        # the hip centre never-seen joints sit on, as descriptor._fallback
+        new = ring[s, 5]
+        for c in range(D):
+            h = last[s, HIP, c]
+            if h != h:
+                tot = 0.0
+                known = 0
+                for j in range(15):
+                    v = last[s, j, 0]
+                    if v == v:
+                        known += 1
+                        tot += last[s, j, c]
+                    else:
+                        tot += 0.0
+                h = tot / max(known, 1) if known > 0 else np.nan
+            new[HIP * D + c] = h
+        if sc != sc or new[HIP * D] != new[HIP * D]:
+            continue  # no valid frame yet
         for j in range(14):
             for c in range(D):
                 v = last[s, j, c]
-                ring[s, 5, j * D + c] = 0.0 if v != v else v - last[s, HIP, c]
-        for c in range(D):
-            v = last[s, HIP, c]
-            ring[s, 5, HIP * D + c] = 0.0 if v != v else v
-        t2 = 0.0
-        for c in range(D):
-            v = ring[s, 5, NECK * D + c]
-            t2 += v * v
-        torso = np.sqrt(t2)
-        if not torso > 1e-9:
-            ok[i] = False
-            continue
-        ok[i] = True
-        ring[s, 5, scol] = a * torso + b * ring[s, 4, scol]
-        ring[s, 5, ccol] = torso
-        ring[s, 5, fcol] = fid
+                new[j * D + c] = 0.0 if v != v else v - new[HIP * D + c]
+        new[scol] = sc
+        new[ccol] = cand
+        new[fcol] = fid
         for t in range(5):
-            for k in range(ring.shape[2]):
-                ring[s, t, k] = ring[s, t + 1, k]
+            src = 5 if c0 == 0 else t + 1  # a new track fills its whole ring with its first frame
+            for k in range(F):
+                ring[s, t, k] = ring[s, src, k]
+        count[s] = min(c0 + 1, 3)
+        if c0 + 1 < 3:
+            continue  # the frame two back has no t+2 neighbour yet
+        ok[i] = True
         sc = ring[s, 2, scol]
         for k in range(npos):
             raw[k] = ring[s, 2, k] / sc
@@ -197,14 +242,13 @@ def soft_terms(d, cm2, norms, two_sigma2, table, dist, idx, out):
 
 
 @njit(cache=True, nogil=True)
-def steady_frame(poses, take, can, slots, fid, last, ring, layout, smoothing, kernels, arm_joint, arm_shoulder,
-                 w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, rows):
-    """One frame of steady tracks in one call: :func:`canonical_into` (``poses`` into ``can``),
-    :func:`steady_push`, then :func:`soft_terms` of the ok slots' descriptors, which are moved to the
-    front of ``out_d`` / ``out_fid`` (their terms in ``rows``). Returns how many are ok."""
-    canonical_into(poses, take, can)
-    steady_push(can, slots, fid, last, ring, layout, smoothing, kernels, arm_joint, arm_shoulder, w, raw,
-                out_d, out_fid, ok)
+def track_frame(can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint, arm_shoulder,
+                w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, rows):
+    """One frame of tracks in one call: :func:`track_push` of their canonical joints ``can``, then
+    :func:`soft_terms` of the descriptors that are ready, which are moved to the front of ``out_d``
+    / ``out_fid`` (their terms in ``rows``). Returns how many are ready."""
+    track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint, arm_shoulder,
+               w, raw, out_d, out_fid, ok)
     k = 0
     for i in range(slots.shape[0]):
         if ok[i]:
@@ -214,3 +258,12 @@ def steady_frame(poses, take, can, slots, fid, last, ring, layout, smoothing, ke
             k += 1
     soft_terms(out_d[:k], cm2, norms, two_sigma2, table, dist, idx, rows)
     return k
+
+
+@njit(cache=True, nogil=True)
+def pose_frame(poses, take, can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint,
+               arm_shoulder, w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, rows):
+    """:func:`track_frame` from the raw flat poses (:func:`canonical_into` first, into ``can``)."""
+    canonical_into(poses, take, can)
+    return track_frame(can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint,
+                       arm_shoulder, w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, rows)

@@ -64,9 +64,11 @@ def _fit(**params):
 @pytest.mark.parametrize("params, compiled", [({}, True), ({"arm_weight": 0.0}, True),
                                               ({"use_angles": True}, False), ({"normalisation": "paper"}, False)])
 def test_the_usual_descriptor_takes_the_compiled_lane(monkeypatch, params, compiled):
+    """Every frame of the usual descriptor, close-ups without hips included, goes through the kernels;
+    other descriptor forms through the numpy paths."""
     est = _fit(**params)
-    calls = {"fast": 0, "compiled": 0}
-    for name in ("push_fast", "push_compiled"):
+    calls = {"fast": 0, "slow": 0, "compiled": 0}
+    for name in ("push_fast", "push_slow", "push_compiled"):
         orig = getattr(_Rings, name)
 
         def counted(self, *a, _orig=orig, _key=name.split("_")[1], **k):
@@ -75,21 +77,25 @@ def test_the_usual_descriptor_takes_the_compiled_lane(monkeypatch, params, compi
         monkeypatch.setattr(_Rings, name, counted)
     det = OnlineDetector(est)
     poses = generate_streams(1, seed=4)[0].tracks[0].keypoints[:40]
+    close = poses.copy()
+    close[:, 11:, 2] = 0  # hips, knees and ankles out of the frame
     for f, p in enumerate(poses):
-        det.update(f, {0: p, 1: p[::-1] if f % 2 else p} if f > 20 else {0: p})
+        det.update(f, {0: p, 1: close[f]} if f > 20 else {0: p})
     assert det._rings.compiled is compiled
-    assert (calls["compiled"] > 30, calls["fast"] == 0) == (compiled, compiled)
-    assert (calls["fast"] > 30) is not compiled
+    if compiled:
+        assert calls == {"fast": 0, "slow": 0, "compiled": 40}
+    else:
+        assert calls["compiled"] == 0 and calls["fast"] > 30
 
 
 def test_warm_up_compiles_the_kernels_and_the_service_runs_it(caplog):
     from gesturelets.app.active_model import ActiveModel
     from gesturelets.app.main import warm_up_detector
-    from gesturelets.recognition.online_kernels import soft_terms as kernel, steady_frame
+    from gesturelets.recognition.online_kernels import pose_frame, track_frame
 
     est = _fit()
     assert warm_up(est) >= 0.0
-    assert steady_frame.signatures and kernel.signatures
+    assert pose_frame.signatures and track_frame.signatures  # the raw-pose and the projected-pose calls
     holder = ActiveModel()
     assert warm_up_detector(holder) is None  # no active model: nothing to warm up
     holder.set("m", "test", est)

@@ -40,7 +40,8 @@ def _drop(k, rng, p):
 @pytest.fixture(scope="module")
 def tracks():
     """track id -> (first frame, poses): random dropped joints, legs never seen, a body that shows up
-    late, a degenerate torso (neck on the hip centre) for a few frames, camera-space-free 2D."""
+    late, a degenerate torso (neck on the hip centre) for a few frames, a close-up whose hips are
+    never seen, camera-space-free 2D."""
     rng = np.random.default_rng(7)
     streams = [s.tracks[0].keypoints[:130] for s in generate_streams(4, seed=12)]
     out = {}
@@ -56,6 +57,10 @@ def tracks():
     flat = streams[3].copy()
     flat[50:53, [5, 6, 11, 12], :2] = flat[50:53, [5], :2]  # shoulders and hips on one point: no torso
     out[2] = (3, flat)
+    close = _drop(streams[0][::-1], rng, 0.15)
+    close[:, 11:, :2] = np.nan  # a close-up: hips, knees and ankles never seen (the hip centre falls back)
+    close[:, 11:, 2] = 0
+    out[9] = (5, close)
     return out
 
 

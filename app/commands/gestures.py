@@ -330,9 +330,11 @@ def _bench(args) -> int:
     params = {**DEFAULT_MODEL_PARAMS, "codebook_size": K,
               **({"neighbours": args.neighbours} if args.neighbours else {})}
     est = BagOfGesturelets(**params).fit(X, y)
-    stream = generate_streams(1, seed=3)[0].tracks[0].keypoints[: args.frames]
+    full = generate_streams(1, seed=3)[0].tracks[0].keypoints[: args.frames]
+    close_up = full.copy()
+    close_up[:, 11:, 2] = 0  # a person a robot sees from up close: hips, knees and ankles out of the frame
     per_people, ratios = {}, {}
-    for n in args.people:
+    for key, n, stream in [*((str(n), n, full) for n in args.people), ("close-up", 1, close_up)]:
         det = OnlineDetector(est)
         for f in range(5):  # warm-up
             det.update(f, {i: stream[f] for i in range(n)})
@@ -351,10 +353,11 @@ def _bench(args) -> int:
                 est.frame_scores(stream)
             batch.append(time.perf_counter() - t0)
         el = float(np.median(online))
-        per_people[str(n)] = round(el / (len(stream) * n) * 1e6, 1)
-        ratios[str(n)] = round(float(np.median(np.array(online) / np.array(batch))), 2)
-        print(f"bench-detector: {n} people: {per_people[str(n)]} us per person-frame online "
-              f"({ratios[str(n)]}x the batch scoring of the same frames, "
+        per_people[key] = round(el / (len(stream) * n) * 1e6, 1)
+        ratios[key] = round(float(np.median(np.array(online) / np.array(batch))), 2)
+        who = "1 person, close-up (no hips or legs)" if key == "close-up" else f"{n} people"
+        print(f"bench-detector: {who}: {per_people[key]} us per person-frame online "
+              f"({ratios[key]}x the batch scoring of the same frames, "
               f"{np.median(batch) / (len(stream) * n) * 1e6:.1f} us per frame)", file=sys.stderr)
     train_s = {}
     for size in (s for s in args.train_sizes if s > 0):  # 0: no training timing
