@@ -38,7 +38,6 @@ import math
 from dataclasses import asdict, dataclass
 from itertools import compress
 from operator import add, ge, not_
-from pathlib import Path
 
 import numpy as np
 
@@ -48,8 +47,6 @@ from .joints import get_joint_set
 from .online_kernels import canonical_into, pose_frame, soft_terms, track_frame
 
 __all__ = ["Detection", "DetectionCore", "OnlineDetector", "warm_up", "widen"]
-
-_NAN = np.float64(np.nan)  # a float64 scalar: np.where(mask, float32 array, _NAN) gives float64
 
 
 @dataclass
@@ -751,11 +748,6 @@ class OnlineDetector:
                                  score=sc, probability=p))
         return out
 
-    def update(self, frame_index: int, poses: dict) -> list[Detection]:
-        """Feed one frame: ``poses`` maps track id -> ``(J, C)`` pose in the model's joint set
-        (absent tracks are simply not updated). Returns the detections emitted at this frame."""
-        return self._update(int(frame_index), poses)
-
     def _step(self, slot_list: list, d: np.ndarray, fids: np.ndarray, emitted: int, one_by_one: bool = False,
               row: np.ndarray | None = None) -> list:
         """Score descriptors ``d`` (one row per slot of ``slot_list``, or, ``one_by_one``, successive
@@ -777,7 +769,10 @@ class OnlineDetector:
             events += self._core._step(slot_list, fids[k:k + 1], rows[k:k + 1], crows[k:k + 1], emitted, self._bias)
         return events
 
-    def _update(self, f: int, poses: dict) -> list[Detection]:
+    def update(self, frame_index: int, poses: dict) -> list[Detection]:
+        """Feed one frame: ``poses`` maps track id -> ``(J, C)`` pose in the model's joint set
+        (absent tracks are simply not updated). Returns the detections emitted at this frame."""
+        f = int(frame_index)
         n = len(poses)
         if not n:
             return self._check_idle(f, [])
