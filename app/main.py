@@ -102,20 +102,20 @@ def load_active_model(storage: Storage, holder: ActiveModel) -> None:
 
 
 def warm_up_detector(holder: ActiveModel) -> threading.Thread | None:
-    """Compile the online detector's kernels for the active model in a background thread."""
+    """Compile the online detector's kernels for the active model in a background thread (streams
+    meanwhile send skeletons and start detecting gestures when it is done)."""
     ref = holder.current
     if ref is None:
         return None
+    from gesturelets.recognition.online import warm_up_in_background
 
-    def run():
-        try:
-            from gesturelets.recognition.online import warm_up
-            log.info("online detector ready in %.2f s", warm_up(ref.model))
-        except Exception:  # the first stream compiles them instead
-            log.exception("warming up the online detector failed")
-    thread = threading.Thread(target=run, name="detector-warm-up", daemon=True)
-    thread.start()
-    return thread
+    def done(seconds: float, error: Exception | None) -> None:
+        if error is not None:
+            log.error("warming up the online detector failed (%s: %s); the first stream compiles it",
+                      type(error).__name__, error)
+        else:
+            log.info("online detector ready in %.2f s", seconds)
+    return warm_up_in_background(ref.model, done)
 
 
 @asynccontextmanager

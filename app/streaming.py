@@ -287,6 +287,7 @@ class FrameProcessor:
         self._carried: list = []
         self.warnings: list[str] = []  # to send to the client (drained by the owner)
         self._warned: set[str] = set()
+        self._deferred = False  # the detector waits for the kernels' warm-up
 
     # -- configuration ------------------------------------------------------------------------
     def request_config(self, config: StreamConfig) -> None:
@@ -326,6 +327,18 @@ class FrameProcessor:
         key = (None if ref is None else (ref.model_id, ref.version), gestures, self._config.min_probability)
         if key == self._gesture_key:
             return False
+        from gesturelets.recognition.online import OnlineDetector, warming_up
+
+        if self.detector is None and ref is not None and warming_up():
+            # the service is compiling the detector's kernels (the first start after an install):
+            # skeletons flow meanwhile, gestures are detected from the frame it is done
+            if not self._deferred:
+                self._deferred = True
+                self.warnings.append("gesture detection starts in a few seconds: the online detector is "
+                                     "being compiled (once after an installation); skeletons are sent meanwhile")
+            return False
+        deferred, self._deferred = self._deferred, False
+        changed = not deferred  # detection starting late is not a model switch
         self._gesture_key = key
         self._gesture = ref
         if self.detector is not None:
@@ -333,9 +346,7 @@ class FrameProcessor:
         self.detector = None
         self.detector_labels = None
         if ref is None or ref.model is None:
-            return True
-        from gesturelets.recognition.online import OnlineDetector
-
+            return changed
         labels = self._config.gestures
         if labels is not None:
             known = set(model_labels(ref.model))
@@ -347,10 +358,10 @@ class FrameProcessor:
             labels = kept
         self.detector_labels = labels
         if labels is not None and not labels:
-            return True
+            return changed
         self.detector = OnlineDetector(ref.model, labels=labels, min_probability=self._config.min_probability)
         self._last_seen.clear()
-        return True
+        return changed
 
     def prepare(self) -> bool:
         """Apply a requested config, load what it needs; True if the gesture model changed."""

@@ -35,6 +35,7 @@ that both give the same detections, the same descriptors and the same per-frame 
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import asdict, dataclass
 from itertools import compress
 from operator import add, ge, not_
@@ -46,7 +47,7 @@ from .descriptor import (_KERNELS, HIP, HIPS_RATIO, N_ANGLES, N_ARM, NECK, SHOUL
 from .joints import get_joint_set
 from .online_kernels import canonical_into, pose_frame, soft_terms, track_frame
 
-__all__ = ["Detection", "DetectionCore", "OnlineDetector", "warm_up", "widen"]
+__all__ = ["Detection", "DetectionCore", "OnlineDetector", "warm_up", "warm_up_in_background", "warming_up", "widen"]
 
 
 @dataclass
@@ -891,11 +892,19 @@ def _as_index(slots: list):
     return np.asarray(slots)
 
 
+_warming = threading.Event()  # set while warm_up_in_background compiles
+
+
+def warming_up() -> bool:
+    """True while :func:`warm_up_in_background` compiles the kernels: a caller that must not wait
+    (a live stream) can start its detector once this is False."""
+    return _warming.is_set()
+
+
 def warm_up(model) -> float:
     """Compile the online detector's kernels for ``model`` (numba keeps them in its cache, so later
     processes only load them): a throwaway detector sees a few frames of one, then two made-up people.
-    Returns the seconds it took. The service calls it at start-up, so that the first stream does not
-    wait for the compiler (several seconds, once per installation)."""
+    Returns the seconds it took (several, once per installation; a fraction of one from the cache)."""
     import time
 
     t0 = time.perf_counter()
@@ -911,3 +920,23 @@ def warm_up(model) -> float:
             det.update(f, {2: metres})
     det.flush()
     return time.perf_counter() - t0
+
+
+def warm_up_in_background(model, done=None) -> threading.Thread:
+    """:func:`warm_up` in a daemon thread; :func:`warming_up` is True from this call until it ends.
+    ``done(seconds, error)`` is called at the end (``error`` the exception, or None)."""
+    _warming.set()
+
+    def run():
+        t, err = 0.0, None
+        try:
+            t = warm_up(model)
+        except Exception as e:  # the first detector compiles them instead
+            err = e
+        finally:
+            _warming.clear()
+        if done is not None:
+            done(t, err)
+    thread = threading.Thread(target=run, name="detector-warm-up", daemon=True)
+    thread.start()
+    return thread

@@ -91,6 +91,7 @@ def test_the_usual_descriptor_takes_the_compiled_lane(monkeypatch, params, compi
 def test_warm_up_compiles_the_kernels_and_the_service_runs_it(caplog):
     from gesturelets.app.active_model import ActiveModel
     from gesturelets.app.main import warm_up_detector
+    from gesturelets.recognition import online
     from gesturelets.recognition.online_kernels import pose_frame, track_frame
 
     est = _fit()
@@ -102,5 +103,30 @@ def test_warm_up_compiles_the_kernels_and_the_service_runs_it(caplog):
     with caplog.at_level(logging.INFO, logger="gesturelets.app"):
         thread = warm_up_detector(holder)
         thread.join(60)
-    assert not thread.is_alive()
+    assert not thread.is_alive() and not online.warming_up()
     assert "online detector ready" in caplog.text
+
+
+def test_warming_up_is_true_from_the_call_until_the_warm_up_ends(monkeypatch):
+    import threading
+
+    from gesturelets.recognition import online
+
+    release = threading.Event()
+    monkeypatch.setattr(online, "warm_up", lambda model: release.wait(30) and 0.5)
+    done = []
+    thread = online.warm_up_in_background("model", lambda t, err: done.append((t, err)))
+    assert online.warming_up()  # already at return, before the thread has done anything
+    release.set()
+    thread.join(30)
+    assert not online.warming_up() and done == [(0.5, None)]
+
+
+def test_a_failed_warm_up_is_reported_and_clears_the_flag():
+    from gesturelets.recognition import online
+
+    got = []
+    thread = online.warm_up_in_background(object(), lambda t, err: got.append(err))  # not a model
+    thread.join(60)
+    assert not online.warming_up()
+    assert len(got) == 1 and got[0] is not None

@@ -629,3 +629,38 @@ def test_model_switch_sends_the_events_the_old_model_held():
     assert not [e for e in sent if (e["label"], e["start"]) == held]
     got = [e for e in after if (e["label"], e["start"]) == held]  # sent with the first frame after the switch
     assert got and got[0]["emitted"] == held_at and got[0]["end"] <= held_at + 1, (held, after)
+
+
+def test_a_stream_started_while_the_detector_compiles_sends_skeletons_then_detects():
+    # the first start after an install compiles the detector's kernels in the background: a stream
+    # must not wait for it (skeletons flow, one warning) and detects gestures once it is done
+    from gesturelets.app.streaming import FrameProcessor, StreamConfig, _GestureRef
+    from gesturelets.inference.types import Person, TrackedPerson
+    from gesturelets.recognition import online
+    from gesturelets.recognition.model_io import load_default_model
+
+    model = load_default_model()
+
+    class Service:
+        def gesture_model(self, model_id):
+            return _GestureRef(model_id="m", name="default", model=model, version=1)
+    proc = FrameProcessor(Service(), StreamConfig(pose_model="movenet"))
+    _, track = _gesture_stream()
+    kp = np.asarray(track.keypoints, dtype=np.float32)
+    people = lambda f: [TrackedPerson(track_id=0, person=Person(keypoints=kp[f], box=(0, 0, 1, 1), score=1.0))]  # noqa: E731
+    online._warming.set()
+    try:
+        for f in range(5):
+            assert proc._ensure_detector() is False
+            assert proc._detect(f, people(f), "coco17", []) == []
+        assert proc.detector is None
+        assert len(proc.warnings) == 1 and "being compiled" in proc.warnings[0]
+    finally:
+        online._warming.clear()
+    assert proc._ensure_detector() is False  # detection starting late is not a model switch
+    assert proc.detector is not None
+    events = []
+    for f in range(5, len(kp)):
+        events += proc._detect(f, people(f), "coco17", [])
+    assert events, "no gesture detected after the warm-up"
+    assert len(proc.warnings) == 1
