@@ -79,10 +79,10 @@ def _check_callbacks(cancelled):
 
 class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     """Defaults are the best measured here (rms form, no angle block, alpha 3, beta 1.5, the arm
-    block weighted 1.5, K 1000) with the paper's m = 2, which keeps the online detector inside its
-    time budget (m = 8 classifies trimmed clips better still: 0.92 against 0.90 on MSR Action3D,
-    at about 5 µs more per person-frame); the paper's are ``PAPER_PARAMS`` (unit norm, angles,
-    alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3)."""
+    block weighted 1.5, K 1000) with the paper's m = 2 (m = 8 classifies trimmed clips better:
+    0.92 against 0.90 on MSR Action3D, at the same online cost, but gave synthetic streams no clear
+    gain); the paper's are ``PAPER_PARAMS`` (unit norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm
+    block, K 2000, m 2, weight 3)."""
 
     def __init__(self, variant: str = "neutral", alpha: float = 3.0, beta: float = 1.5, gamma: float = 1.0,
                  codebook_size: int = 1000, neighbours: int = 2, weight_factor: float = 3.0,
