@@ -266,3 +266,44 @@ def test_core_equals_numpy_reference(wait, neutral, emit_neutral):
             want += ref.finish(sl, f + 2)
     assert len(want) > 10
     assert got == want
+
+
+# -- camera-space joints: projected for a 2D model, as they are for a 3D one --------------------------
+
+def _camera_space(k: np.ndarray) -> np.ndarray:
+    """Image-space poses (T, J, 3) -> camera space (T, J, 4) in metres: a person about 2.5 m away."""
+    t = np.arange(len(k))[:, None]
+    z = 2.5 + 0.2 * np.sin(t / 9.0) + 0.01 * np.arange(k.shape[1])[None, :]
+    out = np.empty(k.shape[:2] + (4,), dtype=np.float32)
+    out[..., 0] = (k[..., 0] - 160.0) / 300.0 * z
+    out[..., 1] = (k[..., 1] - 120.0) / 300.0 * z
+    out[..., 2] = z
+    out[..., 3] = k[..., 2]
+    return out
+
+
+@pytest.mark.parametrize("use_3d", [False, True], ids=["projected", "3d"])
+def test_camera_space_tracks_equal_batch(tracks, use_3d):
+    X, y = [], []
+    for s in generate_clips(4, seed=31, labels=LABELS):
+        for seg, kp in s.labelled_segments():
+            X.append(_camera_space(kp))
+            y.append(seg.label)
+    est = BagOfGesturelets(codebook_size=40, random_state=0, use_3d=use_3d).fit(X, y)
+    assert est.dim_ == (3 if use_3d else 2)
+    cam = {t: (st, _camera_space(k)) for t, (st, k) in tracks.items()}
+    got = _run(est, cam, together=True)
+    assert OnlineDetector(est)._rings.compiled
+    for t, (st, k) in cam.items():
+        raw, valid = raw_descriptors(k, est.descriptor_config_)
+        ref = est._weigh(raw[valid])
+        online_d = np.stack([got[t][st + int(i)][1] for i in np.flatnonzero(valid)])
+        np.testing.assert_array_max_ulp(online_d, ref, maxulp=1)
+    det = OnlineDetector(est, max_idle_frames=1000)
+    online = []
+    for f in range(max(st + len(k) for st, k in cam.values())):
+        online += det.update(f, {t: k[f - st] for t, (st, k) in cam.items() if st <= f < st + len(k)})
+    online += det.flush()
+    offline = [d for t, (st, k) in cam.items() for d in est.detect(k, track=t, start_frame=st)]
+    key = lambda d: (d.track, d.label, d.start, d.end)  # noqa: E731
+    assert offline and sorted(map(key, online)) == sorted(map(key, offline))
