@@ -21,6 +21,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+# canonical joints (numba reads these globals as constants when it compiles)
+from .descriptor import HIP, L_HIP, L_SHOULDER, NECK, R_HIP, R_SHOULDER
+
 __all__ = ["canonical_into", "pose_frame", "soft_terms", "track_frame", "track_push"]
 
 
@@ -87,7 +90,6 @@ def track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts
     nq, scol, ccol, fcol, npos = layout[0], layout[1], layout[2], layout[3], layout[4]
     a, b, shoulder_ratio, hips_ratio = consts[0], consts[1], consts[2], consts[3]
     D = can.shape[2]
-    HIP, NECK, L_SHOULDER, R_SHOULDER, L_HIP, R_HIP = 14, 1, 2, 3, 8, 9
     n_arm = arm_joint.shape[0]
     F = ring.shape[2]
     for i in range(can.shape[0]):
