@@ -66,9 +66,10 @@ COPY static ./static
 COPY openapi ./openapi
 
 # Editable install: the dashboard (static/) and openapi/ are served from this folder, beside the code.
-# The online detector's kernels are compiled here, into numba's cache beside them, so that a container
-# does not compile them at each start (on another CPU model numba compiles them again, into the
-# user's cache).
+# The online detector's kernels are compiled here, into a numba cache the service user may write
+# (the code folder is root's, and numba only uses a cache it can write to), so that a container does
+# not compile them at each start; on another CPU model numba compiles them again, into the same cache.
+ENV NUMBA_CACHE_DIR=/opt/numba-cache
 RUN pip install --upgrade pip setuptools wheel \
     && pip install -e . \
     && ORT="${ONNXRUNTIME:-$ONNXRUNTIME_PACKAGE}" \
@@ -81,7 +82,8 @@ RUN pip install --upgrade pip setuptools wheel \
 
 RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/gesturelets gesturelets \
     && mkdir -p /data \
-    && chown gesturelets:gesturelets /data
+    && chown gesturelets:gesturelets /data \
+    && chown -R gesturelets:gesturelets "$NUMBA_CACHE_DIR"
 
 ENV GESTURE_DATA_DIR=/data \
     GESTURE_HOST=0.0.0.0 \
