@@ -108,10 +108,10 @@ def test_bench_detector_small(capsys):
                         "--per-class", "2", "--train-sizes", "3000")
     assert code == 0
     res = _last_json(out)
-    # the people counts asked for, and one close-up person (no hips or legs: the fall-backs' path)
-    assert res["us_per_person_frame"] > 0 and set(res["us_per_person_frame_by_people"]) == {"1", "3", "close-up"}
-    assert set(res["online_to_batch_ratio_by_people"]) == {"1", "3", "close-up"}
-    assert min(res["online_to_batch_ratio_by_people"].values()) > 0
+    assert res["us_per_person_frame"] > 0 and set(res["us_per_person_frame_by_people"]) == {"1", "3"}
+    assert set(res["online_to_batch_ratio_by_people"]) == {"1", "3"} and res["online_to_batch_ratio_by_people"]["1"] > 0
+    # and one person seen from up close (no hips or legs: the fall-backs' path)
+    assert res["us_per_person_frame_close_up"] > 0 and res["online_to_batch_ratio_close_up"] > 0
     assert res["train_s"]["3000"] > 0
 
 

@@ -366,9 +366,11 @@ def _bench(args) -> int:
         BagOfGesturelets(**params).fit(tx, ty)
         train_s[str(size)] = round(time.perf_counter() - t0, 2)
         print(f"bench-detector: fit on {size} descriptors: {train_s[str(size)]} s", file=sys.stderr)
+    close_us, close_ratio = per_people.pop("close-up"), ratios.pop("close-up")
     print(json.dumps({"us_per_person_frame": per_people[str(args.people[0])], "us_per_person_frame_by_people": per_people,
                       "online_to_batch_ratio_by_people": ratios,
-                      "codebook_size": K, "neighbours": int(est.neighbours), "frames": int(len(stream)),
+                      "us_per_person_frame_close_up": close_us, "online_to_batch_ratio_close_up": close_ratio,
+                      "codebook_size": K, "neighbours": int(est.neighbours), "frames": int(len(full)),
                       "train_s": train_s,
                       "classes": len(est.classes_)}))
     return 0
