@@ -281,3 +281,32 @@ def test_cross_fit_folds(data):
     assert np.isfinite(est.thresholds_).all() and est.score(Xt, yt) > 0.5
     with pytest.raises(ValueError, match="cross_fit_folds"):
         BagOfGesturelets(cross_fit_folds=1).fit(X, y)
+
+
+def test_tuning_repeats_average_the_tuned_detector(data, monkeypatch):
+    """The detector is tuned on ``tuning_repeats`` draws of the training streams and keeps the mean
+    of their thresholds, frame shifts and widenings; one draw is the plain tuning."""
+    from gesturelets.recognition import estimator as est_mod
+
+    (X, y), (Xt, yt) = data
+    tuned = []
+
+    def recording(*a, **k):
+        out = orig(*a, **k)
+        tuned.append(out)
+        return out
+    orig = est_mod.tune_detector
+    monkeypatch.setattr(est_mod, "tune_detector", recording)
+    svm_only = BagOfGesturelets(codebook_size=40, random_state=0, detector_tuning="events").fit(X, y)
+    assert not tuned
+    est = BagOfGesturelets(codebook_size=40, random_state=0, tuning_repeats=3).fit(X, y)
+    assert len(tuned) == 3
+    shifts, thresholds, extends = (np.array([t[i] for t in tuned]) for i in range(3))
+    assert not np.allclose(thresholds[0], thresholds[1])  # different draws
+    np.testing.assert_allclose(est.thresholds_, thresholds.mean(axis=0))
+    np.testing.assert_allclose(est.frame_shift_, shifts.mean(axis=0))
+    np.testing.assert_allclose(est.extend_, extends.mean(axis=0))
+    np.testing.assert_allclose(est.b_, svm_only.b_ + shifts.mean(axis=0), rtol=1e-6)  # the same SVMs
+    assert est.get_params()["tuning_repeats"] == 3 and est.score(Xt, yt) > 0.5
+    with pytest.raises(ValueError, match="tuning_repeats"):
+        BagOfGesturelets(tuning_repeats=0).fit(X, y)

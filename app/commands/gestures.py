@@ -56,7 +56,7 @@ def _model_params(args) -> dict:
                       ("weight_factor", "weight_factor"), ("normalisation", "normalisation"),
                       ("seed", "random_state"), ("negative_wait", "negative_wait"),
                       ("detector_tuning", "detector_tuning"), ("max_false_rate", "max_false_rate"),
-                      ("arm_weight", "arm_weight")):
+                      ("arm_weight", "arm_weight"), ("tuning_repeats", "tuning_repeats")):
         v = getattr(args, arg, None)
         if v is not None:
             params[name] = v
@@ -105,6 +105,8 @@ def _add_model_options(p, defaults: bool = False):
                    help="segments tuning: the most false-alarm time (a fraction of the negative time of the "
                         "training streams) a class may add, over the untuned detector's, for more detected "
                         "gesture time (default 0.02)")
+    p.add_argument("--tuning-repeats", type=int, default=None, dest="tuning_repeats",
+                   help="segments tuning: draws of the training streams it is learned on, averaged (default 3)")
     p.add_argument("--labels", default=None, help="target gestures a,b,...; other labels become negatives")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--subjects", default=None, help="use only the sequences of these subjects a,b,... (meta subject)")
