@@ -401,8 +401,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
 
         Why repeats: the tuning sees a random share of the training streams (``max_tuning_frames``),
         and which share it sees moved a gesture's tpr on validation streams by up to 0.11 for the
-        same codebook; the mean of two draws lifted three seeds' mean tpr by 0.02-0.05 per gesture
-        and cut their false alarms by a fifth, for one more tuning (~6 s of a 10^6-descriptor fit)."""
+        same codebook; the mean of two draws lifted three seeds' mean tpr by 0.01-0.03 per gesture
+        and cut their false alarms by an eighth, for one more tuning (~6 s of a 10^6-descriptor fit)."""
         n_classes = len(self.classes_)
         n_ex = int(owner.max()) + 1
         # k-fold cross-fit over original examples (a mirror goes with its original), per class

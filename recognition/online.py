@@ -12,10 +12,11 @@ threshold ("armed") and for how many frames the score has been negative since.
   have been seen and whose ring is full takes a short path (never-seen joints on the hip centre,
   the torso as scale); any other frame takes the general path, built from the batch helpers
   (:mod:`.descriptor`);
-* the short path of the usual descriptor (weighted blocks, no joint angles) is compiled
-  (:mod:`.online_kernels`): pose to canonical joints, the ring, the descriptor, its nearest words
-  and their soft-weighted word-table terms in one call for all its tracks, because per-call numpy
-  overhead was most of the cost; other descriptors take the same steps in numpy (:meth:`_Rings.push_fast`);
+* for the usual descriptor (weighted blocks, no joint angles, the torso as scale) every track, on
+  either path, goes through the compiled kernels (:mod:`.online_kernels`): pose to canonical
+  joints, the ring, the descriptor, its nearest words and their soft-weighted word-table terms in
+  one call for all the frame's tracks, because per-call numpy overhead was most of the cost; other
+  descriptors take the same steps in numpy (:meth:`_Rings.push_fast`, :meth:`_Rings.push_slow`);
 * the Kadane state of a track is a few short Python lists: with a handful of classes plain float
   arithmetic costs less than a numpy call, and it is the same IEEE double arithmetic;
 * ``vanilla`` emits when the run crosses the threshold; ``neutral`` / ``generated`` arm then and emit
@@ -349,10 +350,12 @@ class _Rings:
     :func:`~.descriptor.window_features` differentiates. The scale and measurement of the newest
     frame are the slot's EMA state. :meth:`window` gives the descriptor of a window's centre frame.
 
-    ``steady`` holds the slots with two valid frames whose neck and hip centre have been seen (so
-    the torso gives the scale and never-seen joints sit on the hip centre): they take
-    :meth:`push_compiled` (the usual descriptor) or :meth:`push_fast`; other slots (and any frame the short path cannot take, such as a degenerate
-    torso) take :meth:`push_slow`, the general path."""
+    The usual descriptor (``compiled``) pushes every slot through :meth:`push_compiled`, which does
+    both paths below in compiled code. Other descriptor forms use them in numpy: ``steady`` holds
+    the slots with two valid frames whose neck and hip centre have been seen (so the torso gives the
+    scale and never-seen joints sit on the hip centre): they take :meth:`push_fast`; other slots
+    (and any frame the short path cannot take, such as a degenerate torso) take :meth:`push_slow`,
+    the general path."""
 
     def __init__(self, est, capacity: int = 8):
         cfg = est.descriptor_config_
@@ -410,7 +413,6 @@ class _Rings:
         # scale state of slots with no valid frame yet (once a slot has one it lives in the ring)
         self.scale0 = np.full(cap, np.nan)
         self.cand0 = np.full(cap, np.nan)
-        self._views: dict[int, tuple] = {}  # per slot, views for the one-track path (made on first use)
 
     def grow(self, cap: int):
         names = ("last", "count", "ring", "scale0", "cand0")
@@ -892,13 +894,14 @@ def _as_index(slots: list):
     return np.asarray(slots)
 
 
-_warming = threading.Event()  # set while warm_up_in_background compiles
+_warming = [0]  # warm-ups running (several apps may share a process)
+_warming_lock = threading.Lock()
 
 
 def warming_up() -> bool:
-    """True while :func:`warm_up_in_background` compiles the kernels: a caller that must not wait
+    """True while a :func:`warm_up_in_background` compiles the kernels: a caller that must not wait
     (a live stream) can start its detector once this is False."""
-    return _warming.is_set()
+    return _warming[0] > 0
 
 
 def warm_up(model) -> float:
@@ -925,7 +928,8 @@ def warm_up(model) -> float:
 def warm_up_in_background(model, done=None) -> threading.Thread:
     """:func:`warm_up` in a daemon thread; :func:`warming_up` is True from this call until it ends.
     ``done(seconds, error)`` is called at the end (``error`` the exception, or None)."""
-    _warming.set()
+    with _warming_lock:
+        _warming[0] += 1
 
     def run():
         t, err = 0.0, None
@@ -934,7 +938,8 @@ def warm_up_in_background(model, done=None) -> threading.Thread:
         except Exception as e:  # the first detector compiles them instead
             err = e
         finally:
-            _warming.clear()
+            with _warming_lock:
+                _warming[0] -= 1
         if done is not None:
             done(t, err)
     thread = threading.Thread(target=run, name="detector-warm-up", daemon=True)

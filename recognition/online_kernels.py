@@ -129,8 +129,6 @@ def track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts
                     if v == v:
                         known += 1
                         tot += last[s, j, c]
-                    else:
-                        tot += 0.0
                 h = tot / max(known, 1) if known > 0 else np.nan
             new[HIP * D + c] = h
         if sc != sc or new[HIP * D] != new[HIP * D]:

@@ -648,7 +648,7 @@ def test_a_stream_started_while_the_detector_compiles_sends_skeletons_then_detec
     _, track = _gesture_stream()
     kp = np.asarray(track.keypoints, dtype=np.float32)
     people = lambda f: [TrackedPerson(track_id=0, person=Person(keypoints=kp[f], box=(0, 0, 1, 1), score=1.0))]  # noqa: E731
-    online._warming.set()
+    online._warming[0] += 1  # as a warm-up in progress counts itself
     try:
         for f in range(5):
             assert proc._ensure_detector() is False
@@ -656,7 +656,7 @@ def test_a_stream_started_while_the_detector_compiles_sends_skeletons_then_detec
         assert proc.detector is None
         assert len(proc.warnings) == 1 and "being compiled" in proc.warnings[0]
     finally:
-        online._warming.clear()
+        online._warming[0] -= 1
     assert proc._ensure_detector() is False  # detection starting late is not a model switch
     assert proc.detector is not None
     events = []
