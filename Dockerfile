@@ -78,7 +78,8 @@ RUN pip install --upgrade pip setuptools wheel \
        fi \
     && python -c "import onnxruntime as ort, cv2; print('variant ${VARIANT}: onnxruntime', ort.__version__, ort.get_available_providers(), 'opencv', cv2.__version__)" \
     && gesturelets --help >/dev/null \
-    && python -c "from gesturelets.recognition.model_io import load_default_model; from gesturelets.recognition.online import warm_up; print('online detector compiled in %.1f s' % warm_up(load_default_model()))"
+    && python -c "from gesturelets.recognition.model_io import load_default_model; from gesturelets.recognition.online import warm_up; print('online detector compiled in %.1f s' % warm_up(load_default_model()))" \
+    && python -c "from gesturelets.recognition.tuning_kernels import warm_up; print('training kernels compiled in %.1f s' % warm_up())"
 
 RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/gesturelets gesturelets \
     && mkdir -p /data \

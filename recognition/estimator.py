@@ -593,15 +593,12 @@ def learn_thresholds(streams, n_classes: int, weight_factor: float, n_candidates
     ``weight_factor · missed segments + false alarms (+ ½ per repeated alarm in one segment)``.
 
     ``streams``: list of (scores (T, C), truth class per frame (T,), segment id per frame (T,))."""
+    from .tuning_kernels import running_sums, threshold_costs
+
+    streams = [(np.ascontiguousarray(s, dtype=np.float64), np.ascontiguousarray(truth, dtype=np.int64),
+                np.ascontiguousarray(seg, dtype=np.int64)) for s, truth, seg in streams]
     # candidates: quantiles of the running sum over positive frames
-    runs = []
-    for s, truth, seg in streams:
-        r = np.zeros(n_classes)
-        rs = np.empty_like(s)
-        for t in range(len(s)):
-            r = np.maximum(r + s[t], 0.0)
-            rs[t] = r
-        runs.append(rs)
+    runs = [running_sums(s) for s, _, _ in streams]
     cand = np.zeros((n_classes, n_candidates))
     for c in range(n_classes):
         pos = np.concatenate([rs[truth == c, c] for rs, (_, truth, _) in zip(runs, streams)])
@@ -613,27 +610,7 @@ def learn_thresholds(streams, n_classes: int, weight_factor: float, n_candidates
         cand[c] = np.maximum(q, 1e-6)
     cost = np.zeros((n_classes, n_candidates))
     for s, truth, seg in streams:
-        n_seg = int(seg.max()) + 1
-        hit = np.zeros((n_classes, n_candidates, n_seg), dtype=bool)
-        fp = np.zeros((n_classes, n_candidates))
-        r = np.zeros((n_classes, n_candidates))
-        for t in range(len(s)):
-            r += s[t][:, None]
-            np.maximum(r, 0.0, out=r)
-            fire = r >= cand
-            if fire.any():
-                ci, ki = np.nonzero(fire)
-                good = truth[t] == ci
-                fp[ci[~good], ki[~good]] += 1.0
-                g_c, g_k = ci[good], ki[good]
-                again = hit[g_c, g_k, seg[t]]
-                fp[g_c[again], g_k[again]] += 0.5
-                hit[g_c, g_k, seg[t]] = True
-                r[fire] = 0.0
-        for c in range(n_classes):
-            segs_c = np.unique(seg[truth == c])
-            missed = len(segs_c) - hit[c][:, segs_c].sum(axis=1)
-            cost[c] += weight_factor * missed + fp[c]
+        cost += threshold_costs(s, truth, seg, cand, float(weight_factor))
     out = np.zeros(n_classes)
     for c in range(n_classes):
         best = np.flatnonzero(cost[c] == cost[c].min())
@@ -662,29 +639,19 @@ TAIL_STEPS = (0.0, 0.2, 0.4)
 
 
 def _run_settings(streams, shift, theta, wait: int, neutral_index: int, cancelled=None):
-    """Run the detector's own state machine (:class:`~.online.DetectionCore`) over ``streams`` for
-    ``n`` settings at once (one slot each): frame scores ``(s + shift[k]) / theta[k]`` against a
-    threshold of 1, which fires exactly where ``s + shift[k]`` crosses ``theta[k]``. Returns per
-    stream its truth and the events ``(setting, class, start, end)`` as an int array, unwidened."""
-    from .online import DetectionCore
+    """Run the detector's state machine (:class:`~.online.DetectionCore`, compiled for many settings
+    in :func:`~.tuning_kernels.settings_events`) over ``streams`` for ``n`` settings at once: frame
+    scores ``(s + shift[k]) / theta[k]`` against a threshold of 1, which fires exactly where
+    ``s + shift[k]`` crosses ``theta[k]``. Returns per stream its truth and the events
+    ``(setting, class, start, end)`` as an int array, unwidened."""
+    from .tuning_kernels import settings_events
 
-    n, C = shift.shape
-    slots = np.arange(n)
-    u = np.zeros((n, 1))
+    shift = np.ascontiguousarray(shift, dtype=np.float64)
+    theta = np.ascontiguousarray(theta, dtype=np.float64)
     out = []
     for s, truth, _ in streams:
-        T = len(s)
-        core = DetectionCore(np.ones(C), np.zeros(1), np.zeros(C, dtype=np.int64), wait, wait <= 0,
-                             neutral_index, False, capacity=n)
-        events = []
-        for t in range(T):
-            x = (s[t][None, :] + shift) / theta
-            events += core.step(slots, np.full(n, t), x, u, min(t + 2, T - 1))
-            if t % 2000 == 0:
-                _check_callbacks(cancelled)
-        for k in range(n):
-            events += core.finish(k, T - 1)
-        ev = np.array([e[:4] for e in events], dtype=np.int64).reshape(-1, 4)
+        _check_callbacks(cancelled)
+        ev = settings_events(np.ascontiguousarray(s, dtype=np.float64), shift, theta, int(wait), int(neutral_index))
         out.append((truth, ev))
     return out
 
