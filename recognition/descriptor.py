@@ -297,14 +297,21 @@ def raw_descriptors(poses: np.ndarray, config: DescriptorConfig) -> tuple[np.nda
 
 
 def block_rms(raws: list[np.ndarray] | np.ndarray, dim: int) -> np.ndarray:
-    """Root-mean-square norm of each of the five blocks over valid (non-zero) training rows."""
-    r = np.concatenate(raws) if isinstance(raws, list) else raws
-    r = r[np.any(r != 0, axis=1)]
-    out = np.ones(len(block_slices(dim)))
-    for i, s in enumerate(block_slices(dim)):
-        if len(r):
-            v = float(np.sqrt(np.mean(np.sum(r[:, s] ** 2, axis=1))))
-            out[i] = v if v > 1e-12 else 1.0
+    """Root-mean-square norm of each of the five blocks over valid (non-zero) training rows.
+
+    Summed example by example: a million training rows would otherwise be copied twice (about 2 GB)."""
+    slices = block_slices(dim)
+    sums = np.zeros(len(slices))
+    rows = 0
+    for r in (raws if isinstance(raws, list) else [raws]):
+        r = r[np.any(r != 0, axis=1)]
+        rows += len(r)
+        for i, s in enumerate(slices):
+            sums[i] += float(np.sum(r[:, s] ** 2))
+    out = np.ones(len(slices))
+    if rows:
+        v = np.sqrt(sums / rows)
+        out = np.where(v > 1e-12, v, 1.0)
     return out
 
 

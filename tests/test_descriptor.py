@@ -78,6 +78,17 @@ def test_online_features_equal_batch(clip):
         np.testing.assert_allclose(np.concatenate(rows), r_b[v_b], atol=1e-9)
 
 
+def test_block_rms_is_over_the_valid_rows_of_all_examples(clip):
+    raw, valid = raw_descriptors(clip, DescriptorConfig())
+    pieces = [raw[:7], np.zeros((5, raw.shape[1])), raw[7:]]  # zero rows (invalid frames) do not count
+    rows = raw[np.any(raw != 0, axis=1)]
+    expected = [np.sqrt(np.mean(np.sum(rows[:, s] ** 2, axis=1))) for s in block_slices(2)]
+    expected = [v if v > 1e-12 else 1.0 for v in expected]  # an empty block (angles off) keeps weight 1
+    np.testing.assert_allclose(block_rms(pieces, 2), expected, rtol=1e-12)
+    np.testing.assert_allclose(block_rms(raw, 2), expected, rtol=1e-12)
+    assert (block_rms([np.zeros((3, raw.shape[1]))], 2) == 1.0).all()
+
+
 def test_forms_and_mirror(clip):
     cfg = DescriptorConfig()
     raw, valid = raw_descriptors(clip, cfg)
