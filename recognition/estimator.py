@@ -94,7 +94,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                  max_threshold_frames: int = 40_000, recognition_head: str = "sqrt",
                  detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
                  max_false_rate: float = 0.02, arm_weight: float = 1.5, cross_fit_folds: int = 2,
-                 tuning_repeats: int = 2):
+                 tuning_repeats: int = 6):
         self.variant = variant
         self.alpha = alpha
         self.beta = beta
@@ -401,8 +401,9 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
 
         Why repeats: the tuning sees a random share of the training streams (``max_tuning_frames``),
         and which share it sees moved a gesture's tpr on validation streams by up to 0.11 for the
-        same codebook; the mean of two draws lifted three seeds' mean tpr by 0.01-0.03 per gesture
-        and cut their false alarms by an eighth, for one more tuning (~6 s of a 10^6-descriptor fit)."""
+        same codebook. Over five seeds on validation streams, six draws against two: bowing tpr
+        0.601 -> 0.619, drinking 0.680 -> 0.702, the others within 0.005, false alarms per minute
+        2.57 -> 1.95; a draw costs well under a second now that its loops are compiled."""
         n_classes = len(self.classes_)
         n_ex = int(owner.max()) + 1
         # k-fold cross-fit over original examples (a mirror goes with its original), per class

@@ -106,7 +106,7 @@ def _add_model_options(p, defaults: bool = False):
                         "training streams) a class may add, over the untuned detector's, for more detected "
                         "gesture time (default 0.02)")
     p.add_argument("--tuning-repeats", type=int, default=None, dest="tuning_repeats",
-                   help="segments tuning: draws of the training streams it is learned on, averaged (default 2)")
+                   help="segments tuning: draws of the training streams it is learned on, averaged (default 6)")
     p.add_argument("--labels", default=None, help="target gestures a,b,...; other labels become negatives")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--subjects", default=None, help="use only the sequences of these subjects a,b,... (meta subject)")
