@@ -455,8 +455,9 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 untuned.add(int(c))
             shift, extend = np.zeros(n_classes), np.zeros((n_classes, 2))
             if self.detector_tuning == "segments":
-                # the tuning runs the detector's state machine for ~100 settings per frame: a bounded
-                # share of the threshold streams keeps a 10^6-descriptor fit inside its time budget
+                # the tuning measures the frame coverage of ~100 settings times 13 widenings in numpy:
+                # a bounded share of the threshold streams keeps that to a second or two a draw (all
+                # 80 000 frames cost ~10 s a fit and gave no clear gain)
                 shift, thresholds, extend = tune_detector(
                     _first_frames(streams, int(self.max_tuning_frames)), thresholds, float(self.weight_factor),
                     self.negative_wait_, self.neutral_index_, max_false_rate=float(self.max_false_rate),

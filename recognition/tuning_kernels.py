@@ -4,8 +4,9 @@ state machine for many settings at once (:func:`~.estimator.tune_detector`).
 
 Why compiled: each of these walks every frame of the tuning streams (tens of thousands) through a
 few comparisons per class and setting; as Python loops they were most of a training's Python time
-(about 20 of a million-descriptor fit's 50 s). They do the same comparisons and the same IEEE
-double arithmetic as the Python they replace, so a model fits to the same bits
+(a million-descriptor fit, measured in one process: 61 s with them, 40 s with these kernels and the
+block RMS summed by example). They do the same comparisons and the same IEEE double arithmetic as
+the Python they replace, so a model fits to the same bits
 (``tests/test_tuning_kernels.py`` checks each against the Python form)."""
 from __future__ import annotations
 
@@ -153,9 +154,7 @@ def settings_events(s, shift, theta, wait, neutral_index):
                 if cand and (best < 0 or Rmax[k, c] > Rmax[k, best]):
                     best = c
             if best != neutral_index:
-                if m == out.shape[0]:
-                    out = _grown(out)
-                out[m, 0], out[m, 1], out[m, 2], out[m, 3] = k, best, S[k, best], E[k, best] + 1
+                out = _appended(out, m, k, best, S[k, best], E[k, best] + 1)
                 m += 1
             for c in range(C):
                 R[k, c] = 0.0
@@ -169,18 +168,20 @@ def settings_events(s, shift, theta, wait, neutral_index):
             if armed[k, c] and (best < 0 or Rmax[k, c] > Rmax[k, best]):
                 best = c
         if best >= 0 and best != neutral_index:
-            if m == out.shape[0]:
-                out = _grown(out)
-            out[m, 0], out[m, 1], out[m, 2], out[m, 3] = k, best, S[k, best], E[k, best] + 1
+            out = _appended(out, m, k, best, S[k, best], E[k, best] + 1)
             m += 1
     return out[:m].copy()
 
 
 @njit(cache=True, nogil=True)
-def _grown(a):
-    b = np.empty((2 * a.shape[0], a.shape[1]), dtype=a.dtype)
-    b[:a.shape[0]] = a
-    return b
+def _appended(out, m, setting, c, start, end):
+    """``out`` (grown twofold when full) with the event in row ``m``."""
+    if m == out.shape[0]:
+        grown = np.empty((2 * m, 4), dtype=out.dtype)
+        grown[:m] = out
+        out = grown
+    out[m, 0], out[m, 1], out[m, 2], out[m, 3] = setting, c, start, end
+    return out
 
 
 def warm_up() -> float:
