@@ -455,9 +455,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 untuned.add(int(c))
             shift, extend = np.zeros(n_classes), np.zeros((n_classes, 2))
             if self.detector_tuning == "segments":
-                # the tuning measures the frame coverage of ~100 settings times 13 widenings in numpy:
-                # a bounded share of the threshold streams keeps that to a second or two a draw (all
-                # 80 000 frames cost ~10 s a fit and gave no clear gain)
+                # a bounded share of the threshold streams: the tuning runs ~100 settings times 13
+                # widenings over every frame it sees (all frames: +1.6 s a fit of 10^5 descriptors)
                 shift, thresholds, extend = tune_detector(
                     _first_frames(streams, int(self.max_tuning_frames)), thresholds, float(self.weight_factor),
                     self.negative_wait_, self.neutral_index_, max_false_rate=float(self.max_false_rate),
@@ -661,7 +660,12 @@ def _run_settings(streams, shift, theta, wait: int, neutral_index: int, cancelle
 def _cover(runs, n: int, C: int, lead=None, tail=None):
     """Frames detected inside / outside each class's segments ``(n, C)`` each, for the events of
     :func:`_run_settings` widened by ``lead`` / ``tail`` ``(n, C)`` fractions, and the class's
-    positive / negative frame counts ``(C,)``."""
+    positive / negative frame counts ``(C,)``.
+
+    A (setting, class)'s coverage is the union of its events: they are merged into disjoint runs
+    and each run's frames of the class are read off a prefix count of the truth, so the cost grows
+    with the number of events, not with settings × classes × frames (a dense coverage array per
+    stream made this the tuning's largest cost)."""
     from .online import widen
 
     tp = np.zeros((n, C))
@@ -670,21 +674,35 @@ def _cover(runs, n: int, C: int, lead=None, tail=None):
     neg = np.zeros(C)
     for truth, ev in runs:
         T = len(truth)
+        onehot = truth[None, :] == np.arange(C)[:, None]  # (C, T)
+        pos += onehot.sum(axis=1)
+        neg += T - onehot.sum(axis=1)
+        if not len(ev):
+            continue
         k, c, a, b = ev.T
-        if lead is not None and len(ev):
+        if lead is not None:
             a, b = widen(a, b, lead[k, c], tail[k, c])
         a, b = np.clip(a, 0, T), np.clip(b, 0, T)
         keep = b > a
-        # difference arrays: coverage of each (setting, class)
-        diff = np.zeros((n, C, T + 1), dtype=np.int32)
-        np.add.at(diff, (k[keep], c[keep], a[keep]), 1)
-        np.add.at(diff, (k[keep], c[keep], b[keep]), -1)
-        cover = np.cumsum(diff[:, :, :T], axis=2) > 0
-        onehot = truth[None, :] == np.arange(C)[:, None]  # (C, T)
-        tp += (cover & onehot[None]).sum(axis=2)
-        fp += (cover & ~onehot[None]).sum(axis=2)
-        pos += onehot.sum(axis=1)
-        neg += (~onehot).sum(axis=1)
+        k, c, a, b = k[keep], c[keep], a[keep], b[keep]
+        if not len(k):
+            continue
+        # each (setting, class) in its own stretch of one number line, so that one sort and one
+        # running maximum merge every group's intervals at once
+        off = (k * C + c) * (T + 1)
+        order = np.lexsort((a, off))
+        a, b, off = a[order] + off[order], b[order] + off[order], off[order]
+        reach = np.maximum.accumulate(b)
+        first = np.r_[True, a[1:] > reach[:-1]]
+        starts = np.flatnonzero(first)
+        lo = a[starts] - off[starts]
+        hi = reach[np.r_[starts[1:] - 1, len(a) - 1]] - off[starts]
+        g = off[starts] // (T + 1)
+        kk, cc = g // C, g % C
+        prefix = np.concatenate([np.zeros((C, 1), dtype=np.int64), np.cumsum(onehot, axis=1)], axis=1)
+        inside = prefix[cc, hi] - prefix[cc, lo]
+        np.add.at(tp, (kk, cc), inside)
+        np.add.at(fp, (kk, cc), (hi - lo) - inside)
     return tp, fp, pos, neg
 
 

@@ -127,3 +127,47 @@ def test_warm_up_compiles_every_kernel():
     assert tuning_kernels.warm_up() >= 0.0
     for name in ("running_sums", "threshold_costs", "settings_events"):
         assert getattr(tuning_kernels, name).signatures, name  # compiled for the types a fit uses
+
+
+def _dense_cover(runs, n, C, lead, tail):
+    """Coverage the plain way: mark every frame of every (widened) event, count the marks."""
+    from gesturelets.recognition.online import widen
+
+    tp, fp = np.zeros((n, C)), np.zeros((n, C))
+    pos, neg = np.zeros(C), np.zeros(C)
+    for truth, ev in runs:
+        T = len(truth)
+        covered = np.zeros((n, C, T), dtype=bool)
+        for k, c, a, b in ev:
+            if lead is not None:
+                a, b = widen(a, b, lead[k, c], tail[k, c])
+            covered[k, c, max(a, 0):max(min(b, T), 0)] = True
+        for c in range(C):
+            tp[:, c] += covered[:, c, truth == c].sum(axis=1)
+            fp[:, c] += covered[:, c, truth != c].sum(axis=1)
+            pos[c] += (truth == c).sum()
+            neg[c] += (truth != c).sum()
+    return tp, fp, pos, neg
+
+
+def test_the_tuning_coverage_equals_marking_every_frame():
+    from gesturelets.recognition.estimator import _cover
+
+    rng = np.random.default_rng(3)
+    for _ in range(60):
+        C, n = int(rng.integers(1, 7)), int(rng.integers(1, 12))
+        runs = []
+        for _ in range(int(rng.integers(1, 4))):
+            T = int(rng.integers(1, 200))
+            E = int(rng.integers(0, 50))
+            a = rng.integers(-5, T + 5, E)
+            # overlapping, nested, touching, empty and reversed events, some past either end
+            ev = np.stack([rng.integers(0, n, E), rng.integers(0, C, E), a, a + rng.integers(-2, 40, E)], axis=1)
+            runs.append((rng.integers(-1, C, T), ev.astype(np.int64).reshape(-1, 4)))
+        lead = rng.choice([0.0, 0.2, 0.4, 0.6], size=(n, C))
+        tail = rng.choice([0.0, 0.2, 0.4], size=(n, C))
+        for widening in ((None, None), (lead, tail)):
+            got = _cover(runs, n, C, *widening)
+            want = _dense_cover(runs, n, C, *widening)
+            for g, w in zip(got, want):
+                np.testing.assert_array_equal(g, w)
