@@ -9,6 +9,9 @@ labels. Training:
    (one-vs-all; examples of no target class are negatives for all) → per-word class weights;
    a frame's class score is its soft-assigned word weights plus the SVM bias, so the mean score of a
    segment is the SVM decision on its histogram and the best segment is a maximum subarray;
+   the detector's SVMs also train on ``part_histograms`` histograms of short stretches of each
+   example (:func:`part_histograms`), so that the frame scores rise over every part of a gesture,
+   not only over a whole one; the trimmed-clip recognition head trains on whole examples only;
 4. per-class thresholds on the running maximum-subarray sum, minimising
    ``weight_factor · missed + false alarms`` on *streams* built from the training examples
    (concatenated in random order, negatives included), with scores from a 2-fold cross-fit so the
@@ -94,7 +97,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                  max_threshold_frames: int = 40_000, recognition_head: str = "sqrt",
                  detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
                  max_false_rate: float = 0.02, arm_weight: float = 1.5, cross_fit_folds: int = 2,
-                 tuning_repeats: int = 6):
+                 tuning_repeats: int = 6, part_histograms: int = 3):
         self.variant = variant
         self.alpha = alpha
         self.beta = beta
@@ -124,6 +127,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.arm_weight = arm_weight
         self.cross_fit_folds = cross_fit_folds
         self.tuning_repeats = tuning_repeats
+        self.part_histograms = part_histograms
 
     # -- validation ------------------------------------------------------------------------
     def _check_params(self):
@@ -141,6 +145,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             raise ValueError(f"cross_fit_folds must be an integer >= 2, got {self.cross_fit_folds!r}")
         if not (isinstance(self.tuning_repeats, (int, np.integer)) and self.tuning_repeats >= 1):
             raise ValueError(f"tuning_repeats must be an integer >= 1, got {self.tuning_repeats!r}")
+        if not (isinstance(self.part_histograms, (int, np.integer)) and self.part_histograms >= 0):
+            raise ValueError(f"part_histograms must be an integer >= 0, got {self.part_histograms!r}")
         if self.recognition_head not in ("sqrt", "linear"):
             raise ValueError(f"recognition_head must be 'sqrt' or 'linear', got {self.recognition_head!r}")
         if self.detector_tuning not in DETECTOR_TUNINGS:
@@ -290,6 +296,14 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         K = self.codebook_.size
         H = np.stack([histogram(i, w, K, v) for i, w, v in assigns])
         ya = yi[owner]
+        row_example = np.arange(len(assigns))  # the example each histogram row comes from (-1: mixed)
+        if int(self.part_histograms):
+            parts, part_of = part_histograms(assigns, int(self.part_histograms), K, rng)
+            if len(parts):
+                H = np.vstack([H, parts])
+                ya = np.concatenate([ya, ya[part_of]])
+                row_example = np.concatenate([row_example, part_of])
+        whole = np.arange(len(H)) < len(assigns)
         # generated: mixing histograms (end of one example + start of another) as negatives
         if self.variant == "generated":
             mix = []
@@ -309,6 +323,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             if mix:
                 H = np.vstack([H, np.stack(mix)])
                 ya = np.concatenate([ya, np.full(len(mix), -1)])
+                row_example = np.concatenate([row_example, np.full(len(mix), -1)])
+                whole = np.concatenate([whole, np.ones(len(mix), dtype=bool)])
         nrm = np.median(np.linalg.norm(H, axis=1))
         self.hist_scale_ = float(1.0 / nrm) if nrm > 0 else 1.0
         Hs = H * self.hist_scale_
@@ -321,10 +337,10 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         # histograms, which classify whole clips better (+3 points on MSR Action3D); the detector
         # keeps the linear per-word weights above
         if self.recognition_head == "sqrt":
-            R = np.sqrt(H)
+            R = np.sqrt(H[whole])
             nr = np.median(np.linalg.norm(R, axis=1))
             self.rec_scale_ = float(1.0 / nr) if nr > 0 else 1.0
-            Wr, br = self._fit_svms(R * self.rec_scale_, ya, len(classes), scale=1.0)
+            Wr, br = self._fit_svms(R * self.rec_scale_, ya[whole], len(classes), scale=1.0)
             self.Wr_, self.br_ = Wr.astype(np.float64) * self.rec_scale_, br
         else:
             self.rec_scale_ = 0.0
@@ -358,7 +374,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.negative_wait_ = int(DEFAULT_WAIT[self.variant] if self.negative_wait is None else self.negative_wait)
         self.neutral_index_ = classes.index(self.neutral_label) if self.neutral_label in classes else -1
         self.thresholds_, shift, self.extend_, self.untuned_classes_ = self._learn_thresholds(
-            assigns, owner, yi, Hs[:len(assigns)], ya[:len(assigns)], rng, cancelled)
+            assigns, owner, yi, Hs[row_example >= 0], ya[row_example >= 0], row_example[row_example >= 0], rng,
+            cancelled)
         self.b_ = self.b_ + shift
         self.frame_shift_ = shift
         if self.recognition_head == "linear":  # the linear head is the detector's mean frame score
@@ -393,7 +410,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             W[c], b[c] = svm.coef_[0], svm.intercept_[0]
         return (W * (self.hist_scale_ if scale is None else scale)).astype(np.float32), b
 
-    def _learn_thresholds(self, assigns, owner, yi, Hs, ya, rng, cancelled):
+    def _learn_thresholds(self, assigns, owner, yi, Hs, ya, row_example, rng, cancelled):
         """The detector's tuning on streams of cross-fit (held-out) frame scores: per class the
         threshold, the frame-score shift and the widening (lead, tail), each the mean over
         ``tuning_repeats`` random draws of the streams. Returns (thresholds, shift, widening,
@@ -416,10 +433,11 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         scored = [None] * len(assigns)
         for f in range(k_folds):
             train = folds[owner] != f
-            if len(np.unique(ya[train])) < 2:
+            rows = train[row_example]
+            if len(np.unique(ya[rows])) < 2:
                 W, b = self.W_, self.b_
             else:
-                W, b = self._fit_svms(Hs[train], ya[train], n_classes)
+                W, b = self._fit_svms(Hs[rows], ya[rows], n_classes)
             for k in np.flatnonzero(~train):
                 idx, w, v = assigns[k]
                 scored[k] = _assigned_scores(idx, w, W, b) * v[:, None]
@@ -578,6 +596,43 @@ def _assigned_scores(idx: np.ndarray, w: np.ndarray, W: np.ndarray, b: np.ndarra
 
 
 PROBABILITY_EXAMPLES_PER_CLASS = 600
+# at most this many part_histograms rows: the default model's training set (2 000 examples with
+# their mirrors) gets 3 a piece; a 10^6-descriptor one would get ~130 000 dense rows and take the
+# SVMs past the training-time budget
+MAX_PART_ROWS = 12_000
+
+
+def part_histograms(assigns, per_example: int, size: int, rng, fractions=None, max_rows: int | None = None):
+    """Histograms of random stretches of each example: ``per_example`` stretches of each, of a
+    length drawn from ``fractions`` (default :data:`PART_FRACTIONS`) of the example's, anywhere in
+    it; at most ``max_rows`` (default :data:`MAX_PART_ROWS`) in all, one stretch each of as many
+    examples drawn at random, when there are more. Returns the histograms ``(n, size)`` and the
+    example each comes from ``(n,)``.
+
+    Why: the online detector scores a gesture frame by frame while it unfolds, but a histogram of a
+    whole example only teaches the SVM which words a whole gesture holds; a word that marks only part
+    of it (a bow's way down) gets little weight. Stretches of a fraction of a clip as extra training
+    rows of its class lift the frame scores over the gesture's parts."""
+    lo, hi = PART_FRACTIONS if fractions is None else fractions
+    cap = MAX_PART_ROWS if max_rows is None else int(max_rows)
+    if per_example * len(assigns) <= cap:
+        draws = np.repeat(np.arange(len(assigns)), per_example)
+    else:  # a large training set: its SVM rows (dense K-wide histograms) would outgrow the budget
+        draws = np.sort(rng.choice(len(assigns), size=cap, replace=cap > len(assigns)))
+    rows, of = [], []
+    for k in draws.tolist():
+        idx, w, valid = assigns[k]
+        n_frames = len(idx)
+        n = int(round(rng.uniform(lo, hi) * n_frames))
+        if n < 2 or n >= n_frames:
+            continue
+        a = int(rng.integers(0, n_frames - n + 1))
+        if valid[a:a + n].any():
+            rows.append(histogram(idx[a:a + n], w[a:a + n], size, valid[a:a + n]))
+            of.append(k)
+    if not rows:
+        return np.zeros((0, size)), np.zeros(0, dtype=np.int64)
+    return np.stack(rows), np.array(of, dtype=np.int64)
 
 
 def _per_class_subset(y: np.ndarray, per_class: int, rng) -> np.ndarray:
@@ -632,6 +687,8 @@ def _first_frames(streams, cap: int):
     return out
 
 
+# a stretch of part_histograms is this fraction of its example's length (uniform): see part_histograms
+PART_FRACTIONS = (0.1, 0.3)
 SHIFT_STEPS = (0.0, 0.15, 0.3, 0.5, 0.75)
 THRESHOLD_STEPS = (0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
 # an event widened backwards / forwards by these fractions of its length (see online.widen)

@@ -310,3 +310,55 @@ def test_tuning_repeats_average_the_tuned_detector(data, monkeypatch):
     assert est.get_params()["tuning_repeats"] == 3 and est.score(Xt, yt) > 0.5
     with pytest.raises(ValueError, match="tuning_repeats"):
         BagOfGesturelets(tuning_repeats=0).fit(X, y)
+
+
+def test_part_histograms_are_stretches_of_their_example():
+    from gesturelets.recognition.codebook import histogram
+    from gesturelets.recognition.estimator import part_histograms
+
+    rng = np.random.default_rng(0)
+    K = 12
+    assigns = []
+    for n in (30, 8, 1, 50):
+        idx = rng.integers(0, K, size=(n, 2))
+        valid = rng.random(n) > 0.2
+        assigns.append((idx, rng.random((n, 2)) * valid[:, None], valid))
+    H, of = part_histograms(assigns, 4, K, np.random.default_rng(1), fractions=(0.25, 0.5))
+    assert H.shape == (len(of), K) and 2 not in of  # a one-frame example has no stretch
+    assert np.bincount(of, minlength=4).max() <= 4
+    for h, k in zip(H, of):
+        idx, w, valid = assigns[k]
+        n = len(idx)
+        # some stretch of the allowed lengths gives exactly this histogram
+        found = any(np.allclose(h, histogram(idx[a:a + m], w[a:a + m], K, valid[a:a + m]))
+                    for m in range(2, n) if 0.25 * n - 0.5 <= m <= 0.5 * n + 0.5 for a in range(n - m + 1))
+        assert found
+    capped, of = part_histograms(assigns, 4, K, np.random.default_rng(1), max_rows=3)
+    assert len(capped) <= 3 and np.bincount(of).max() == 1  # one stretch each of examples drawn at random
+    empty, none = part_histograms(assigns[2:3], 3, K, rng)
+    assert empty.shape == (0, K) and none.shape == (0,)
+
+
+def test_part_histograms_train_the_detector_not_the_recognition_head(data, monkeypatch):
+    """The detector's SVMs see each example's whole histogram and its stretches; the trimmed-clip
+    head sees whole histograms only; each cross-fit fold trains on the stretches of its own
+    training examples only (the two folds' rows add up to all rows: nothing held out leaks in)."""
+    (X, y), (Xt, yt) = data
+    calls = []
+    orig = BagOfGesturelets._fit_svms
+
+    def recording(self, Hs, ya, n_classes, scale=None):
+        calls.append(len(Hs))
+        return orig(self, Hs, ya, n_classes, scale)
+    monkeypatch.setattr(BagOfGesturelets, "_fit_svms", recording)
+    BagOfGesturelets(codebook_size=40, random_state=0, part_histograms=0).fit(X, y)
+    detector, head, fold_a, fold_b = calls
+    assert detector == head and fold_a + fold_b == detector
+    calls.clear()
+    est = BagOfGesturelets(codebook_size=40, random_state=0, part_histograms=2).fit(X, y)
+    detector, head, fold_a, fold_b = calls
+    assert head == 2 * len(X)  # whole histograms: each example and its mirror
+    assert head < detector <= 3 * head and fold_a + fold_b == detector
+    assert est.get_params()["part_histograms"] == 2 and est.score(Xt, yt) > 0.5
+    with pytest.raises(ValueError, match="part_histograms"):
+        BagOfGesturelets(part_histograms=-1).fit(X, y)

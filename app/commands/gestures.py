@@ -56,7 +56,8 @@ def _model_params(args) -> dict:
                       ("weight_factor", "weight_factor"), ("normalisation", "normalisation"),
                       ("seed", "random_state"), ("negative_wait", "negative_wait"),
                       ("detector_tuning", "detector_tuning"), ("max_false_rate", "max_false_rate"),
-                      ("arm_weight", "arm_weight"), ("tuning_repeats", "tuning_repeats")):
+                      ("arm_weight", "arm_weight"), ("tuning_repeats", "tuning_repeats"),
+                      ("part_histograms", "part_histograms")):
         v = getattr(args, arg, None)
         if v is not None:
             params[name] = v
@@ -107,6 +108,10 @@ def _add_model_options(p, defaults: bool = False):
                         "gesture time (default 0.02)")
     p.add_argument("--tuning-repeats", type=int, default=None, dest="tuning_repeats",
                    help="segments tuning: draws of the training streams it is learned on, averaged (default 6)")
+    p.add_argument("--part-histograms", type=int, default=None, dest="part_histograms",
+                   help="histograms of short stretches (10-30%% of its frames) of each example the detector's "
+                        "SVMs also train on, so frame scores rise over every part of a gesture (default 3; 0: "
+                        "whole examples only, as the paper)")
     p.add_argument("--labels", default=None, help="target gestures a,b,...; other labels become negatives")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--subjects", default=None, help="use only the sequences of these subjects a,b,... (meta subject)")
