@@ -181,6 +181,9 @@ class TrainingIn(BaseModel):
     max_false_rate: float = Field(0.02, ge=0, lt=1, description="the most false-alarm time a gesture may add, "
                                   "over the untuned detector's, for more detected time when the "
                                   "detector is tuned")
+    part_histograms: int = Field(3, ge=0, le=20, description="histograms of short stretches of each clip "
+                                 "(10-30% of its frames) the detector also trains on, so its frame scores "
+                                 "rise over every part of a gesture; 0 trains on whole clips only (the paper)")
     seed: int = 0
 
 

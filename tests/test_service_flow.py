@@ -48,7 +48,8 @@ def test_upload_label_train_evaluate_activate(live_server):
                        + [{"clip_id": c["id"], "split": "test"} for c in [videos[1], *test]]}).json()
 
         r = http.post("/api/training", json={"dataset_id": ds["id"], "name": "flow-model", "variant": "neutral",
-                                             "codebook_size": 16, "neighbours": 2, "max_false_rate": 0.03})
+                                             "codebook_size": 16, "neighbours": 2, "max_false_rate": 0.03,
+                                             "part_histograms": 2})
         assert r.status_code == 202, r.text
         job = wait_job(http, r.json()["id"], timeout=180)
         assert job["state"] == "succeeded", job
@@ -58,6 +59,7 @@ def test_upload_label_train_evaluate_activate(live_server):
         assert set(model["labels"]) >= {"waving", "clapping", "neutral"} and model["joint_set"] == "coco17"
         assert model["params"]["codebook_size"] == 16 and model["summary"]["examples"] >= 9
         assert model["params"]["max_false_rate"] == 0.03 and model["params"]["arm_weight"] == 1.5
+        assert model["params"]["part_histograms"] == 2
 
         evaluations = {}
         for protocol in ("recognition", "streams"):
