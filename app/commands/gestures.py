@@ -14,7 +14,7 @@ DEFAULT_MODEL_PARAMS = dict(variant="neutral", alpha=3.0, beta=1.5, gamma=1.0, c
                             weight_factor=3.0, normalisation="rms", use_angles=False, random_state=0)
 DEFAULT_MODEL_SEED = 0
 DEFAULT_MODEL_PER_CLASS = 100
-DEFAULT_MODEL_CANDIDATES = 3
+DEFAULT_MODEL_CANDIDATES = 5
 
 
 def _progress(prefix: str):
