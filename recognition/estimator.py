@@ -386,6 +386,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             "per_label": {l: int((y == l).sum()) for l in present},
             "descriptors": int(len(allv)), "codebook_size": int(K),
             "skipped_examples": int(len(skipped)),
+            "part_histograms": int((row_example >= 0).sum() - len(assigns)),
             "untuned_classes": list(self.untuned_classes_),
             "frame_shift": [round(float(v), 6) for v in self.frame_shift_],
             "extend": np.round(self.extend_, 3).tolist(),

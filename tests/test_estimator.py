@@ -360,5 +360,6 @@ def test_part_histograms_train_the_detector_not_the_recognition_head(data, monke
     assert head == 2 * len(X)  # whole histograms: each example and its mirror
     assert head < detector <= 3 * head and fold_a + fold_b == detector
     assert est.get_params()["part_histograms"] == 2 and est.score(Xt, yt) > 0.5
+    assert est.training_summary_["part_histograms"] == detector - head
     with pytest.raises(ValueError, match="part_histograms"):
         BagOfGesturelets(part_histograms=-1).fit(X, y)
