@@ -118,8 +118,8 @@ def test_bench_detector_small(capsys):
 def test_build_default_model_reproducible(tmp_path):
     from gesturelets.app.commands.gestures import build_default_model
 
-    a, _ = build_default_model(tmp_path / "a", seed=3, per_class=2, eval_repeats=1)
-    b, _ = build_default_model(tmp_path / "b", seed=3, per_class=2, eval_repeats=1)
+    a, _ = build_default_model(tmp_path / "a", seed=3, per_class=2, eval_repeats=1, candidates=3)
+    b, _ = build_default_model(tmp_path / "b", seed=3, per_class=2, eval_repeats=1, candidates=3)
     assert (tmp_path / "a" / "arrays.npz").read_bytes() == (tmp_path / "b" / "arrays.npz").read_bytes()
     assert set(a.labels) == {"bowing", "clapping", "drinking", "jumping", "waving", "neutral"}
     assert a.metrics["heldout_synthetic_recognition_accuracy"] >= 0
