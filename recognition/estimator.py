@@ -303,7 +303,6 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 H = np.vstack([H, parts])
                 ya = np.concatenate([ya, ya[part_of]])
                 row_example = np.concatenate([row_example, part_of])
-        whole = np.arange(len(H)) < len(assigns)
         # generated: mixing histograms (end of one example + start of another) as negatives
         if self.variant == "generated":
             mix = []
@@ -324,7 +323,10 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 H = np.vstack([H, np.stack(mix)])
                 ya = np.concatenate([ya, np.full(len(mix), -1)])
                 row_example = np.concatenate([row_example, np.full(len(mix), -1)])
-                whole = np.concatenate([whole, np.ones(len(mix), dtype=bool)])
+        # rows: the examples' own histograms, then their stretches, then the mixes (of no example)
+        mixed = row_example < 0
+        stretch = (np.arange(len(H)) >= len(assigns)) & ~mixed
+        whole = ~stretch
         nrm = np.median(np.linalg.norm(H, axis=1))
         self.hist_scale_ = float(1.0 / nrm) if nrm > 0 else 1.0
         Hs = H * self.hist_scale_
@@ -374,8 +376,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.negative_wait_ = int(DEFAULT_WAIT[self.variant] if self.negative_wait is None else self.negative_wait)
         self.neutral_index_ = classes.index(self.neutral_label) if self.neutral_label in classes else -1
         self.thresholds_, shift, self.extend_, self.untuned_classes_ = self._learn_thresholds(
-            assigns, owner, yi, Hs[row_example >= 0], ya[row_example >= 0], row_example[row_example >= 0], rng,
-            cancelled)
+            assigns, owner, yi, Hs[~mixed], ya[~mixed], row_example[~mixed], rng, cancelled)
         self.b_ = self.b_ + shift
         self.frame_shift_ = shift
         if self.recognition_head == "linear":  # the linear head is the detector's mean frame score
@@ -386,7 +387,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             "per_label": {l: int((y == l).sum()) for l in present},
             "descriptors": int(len(allv)), "codebook_size": int(K),
             "skipped_examples": int(len(skipped)),
-            "part_histograms": int((row_example >= 0).sum() - len(assigns)),
+            "part_histograms": int(stretch.sum()),
             "untuned_classes": list(self.untuned_classes_),
             "frame_shift": [round(float(v), 6) for v in self.frame_shift_],
             "extend": np.round(self.extend_, 3).tolist(),
