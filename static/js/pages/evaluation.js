@@ -122,6 +122,9 @@ export async function mount(root, params) {
   let datasets = [];
   let evaluations = [];
   let current = null;
+  // evaluations the user opened: a job that finishes later shows its result only if none was opened
+  // since it started (it must not replace what the user is reading)
+  let picks = 0;
   let compareIds = [];
 
   const modelSel = h("select", { "aria-label": "model", name: "model" });
@@ -137,7 +140,7 @@ export async function mount(root, params) {
   const listBody = h("tbody");
   const listErr = errorSlot();
   const view = h("div", { class: "panel eval-view" });
-  const compareBtn = h("button", { class: "btn", disabled: true, onclick: () => showCompare() }, "Compare the two ticked");
+  const compareBtn = h("button", { class: "btn", disabled: true, onclick: () => { picks += 1; showCompare(); } }, "Compare the two ticked");
 
   const nameOf = (list, id) => { const x = list.find((m) => String(m.id) === String(id)); return x ? (x.name || x.id) : id; };
 
@@ -177,7 +180,7 @@ export async function mount(root, params) {
           while (compareIds.length > 2) compareIds.shift();
           loadEvaluationsQuick();
         } });
-      listBody.append(h("tr", { class: `clickable${current === ev.id ? " selected" : ""}`, dataset: { evaluation: ev.id }, onclick: () => showOne(ev.id) },
+      listBody.append(h("tr", { class: `clickable${current === ev.id ? " selected" : ""}`, dataset: { evaluation: ev.id }, onclick: () => { picks += 1; showOne(ev.id); } },
         h("td", { style: { width: "28px" } }, tick),
         h("td", {},
           h("div", { class: "line1" }, h("b", {}, nameOf(models, ev.model_id)), h("span", { class: "badge" }, ev.protocol), badge(ev.state),
@@ -235,6 +238,7 @@ export async function mount(root, params) {
     const cancel = h("button", { class: "btn danger", onclick: () => post(`/api/jobs/${encodeURIComponent(job.id)}/cancel`).catch((e) => runErr.show(e)) }, "Cancel");
     const row = h("div", { class: "row", style: { marginTop: "8px" } }, h("b", {}, label), h("div", { style: { flex: 1 } }, bar, line), cancel);
     jobsBox.append(row);
+    const picksAtStart = picks;
     const stop = watchJob(job.id, (j, e) => {
       if (stopped) return;
       if (e) { line.textContent = e.message; return; }
@@ -243,7 +247,7 @@ export async function mount(root, params) {
       if (FINISHED.has(j.state)) {
         cancel.remove();
         if (j.state === "failed") row.append(h("div", { class: "msg error", style: { width: "100%" } }, j.error || "failed"));
-        loadEvaluations().then(() => { if (j.state === "succeeded" && evId) showOne(evId); });
+        loadEvaluations().then(() => { if (j.state === "succeeded" && evId && picks === picksAtStart) showOne(evId); });
         setTimeout(() => row.remove(), j.state === "succeeded" ? 4000 : 30000);
       }
     });
