@@ -184,6 +184,11 @@ class TrainingIn(BaseModel):
     part_histograms: int = Field(3, ge=0, le=20, description="histograms of short stretches of each clip "
                                  "(10-30% of its frames) the detector also trains on, so its frame scores "
                                  "rise over every part of a gesture; 0 trains on whole clips only (the paper)")
+    posture_words: int = Field(128, ge=0, le=2000, description="words of a second, small codebook of the "
+                               "body's shape alone (the neck over the shoulder width: a bow seen from the "
+                               "front); 0 gives the paper's single codebook")
+    posture_weight: float = Field(0.3, ge=0, lt=1, description="the share of each frame's vote that goes to its "
+                                  "posture words")
     seed: int = 0
 
 

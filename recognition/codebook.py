@@ -3,7 +3,7 @@
 Fitting uses scikit-learn's MiniBatchKMeans on a random subsample (``max_fit_samples``), so the
 cost does not grow with the number of training descriptors beyond one assignment pass. Nearest
 words are found with one matrix product against precomputed word norms
-(``|x - c|² = |x|² - 2 x·c + |c|²``) and ``argpartition``.
+(``|x - c|² = |x|² - 2 x·c + |c|²``; by differences in a few dimensions) and ``argpartition``.
 
 Soft binning: each descriptor votes for its ``m`` nearest words with weights
 ``exp(-(d² - d²_min) / (2 σ²))`` normalised to sum 1, σ² the median squared distance of training
@@ -14,6 +14,11 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["Codebook", "histogram"]
+
+# descriptors of at most this many dimensions are compared with their words by differences: there
+# the expansion's float32 cancellation (|x|² against 2 x·c) is as large as the distances between
+# neighbouring words, and soft weights would follow rounding
+DIRECT_DIMS = 4
 
 
 class Codebook:
@@ -75,8 +80,13 @@ class Codebook:
         dist = np.empty((n, m), dtype=np.float32)
         for a in range(0, n, chunk):
             xb = x[a:a + chunk]
-            d2 = self.norms - 2.0 * (xb @ self.centres_t)  # |x|² added below (constant per row)
-            xx = (xb.astype(np.float32) ** 2).sum(axis=1, keepdims=True)
+            if x.shape[1] <= DIRECT_DIMS:
+                d2 = xb[:, None, :] - self.centres[None]
+                d2 = (d2 * d2).sum(axis=2)
+                xx = np.zeros((len(xb), 1), dtype=np.float32)
+            else:
+                d2 = self.norms - 2.0 * (xb @ self.centres_t)  # |x|² added below (constant per row)
+                xx = (xb.astype(np.float32) ** 2).sum(axis=1, keepdims=True)
             if m <= 4:  # successive minima, nearest first: a few passes cost less than a partition
                 rows = np.arange(len(xb))
                 for j in range(m):

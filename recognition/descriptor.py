@@ -50,6 +50,7 @@ __all__ = [
     "ARM_PAIRS",
     "arm_block",
     "arm_indices",
+    "posture",
 ]
 
 _J = {name: i for i, name in enumerate(CANONICAL.joints)}
@@ -230,6 +231,30 @@ def arm_block(p: np.ndarray) -> np.ndarray:
     joint, shoulder = arm_indices(p.shape[2])
     flat = p.reshape(len(p), -1)
     return flat[:, joint] - flat[:, shoulder]
+
+
+# where the neck and the shoulders sit in the P block (every joint but the hip centre, in order)
+POSTURE_P_INDEX = tuple(int(np.flatnonzero(_POS_JOINTS == j)[0]) for j in (NECK, L_SHOULDER, R_SHOULDER))
+POSTURE_CLIP = 4.0  # a side view (shoulders on one point) makes the ratio unbounded
+
+
+def posture(weighted: np.ndarray, dim: int) -> np.ndarray:
+    """Posture features ``(N, dim)`` float32 of weighted descriptors ``(N, width)``: the neck relative
+    to the hip centre over the shoulder width (0 where the shoulders coincide), clipped to
+    ±:data:`POSTURE_CLIP`. They feed the posture codebook (``BagOfGesturelets(posture_words=...)``).
+
+    Why: a bow seen from the front shortens the torso in the image by as much as it lowers the neck, so
+    positions over the torso length hardly move while the bow is held (and the scale, an average,
+    catches up with it); the shoulder width does not shorten when the body pitches. Read from the P
+    block, whose columns share one factor per row in every form (block weight over RMS, unit norm,
+    norm cap), so the ratio is the joints' own."""
+    p = np.asarray(weighted, dtype=np.float32)
+    neck, ls, rs = (p[:, k * dim:(k + 1) * dim] for k in POSTURE_P_INDEX)
+    across = ls - rs
+    width = np.sqrt((across * across).sum(axis=1, keepdims=True))
+    ok = width > 0
+    out = np.where(ok, neck / np.where(ok, width, np.float32(1.0)), np.float32(0.0))
+    return np.clip(out, -POSTURE_CLIP, POSTURE_CLIP).astype(np.float32)
 
 
 def block_slices(dim: int) -> list[slice]:

@@ -38,7 +38,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 
 from .codebook import Codebook, histogram
-from .descriptor import DescriptorConfig, block_rms, raw_descriptors, weigh, weight_vector
+from .descriptor import DescriptorConfig, block_rms, posture, raw_descriptors, weigh, weight_vector
 from .joints import get_joint_set, mirror as mirror_poses
 
 __all__ = ["BagOfGesturelets", "Cancelled", "VARIANTS", "kadane", "DEFAULT_WAIT", "PAPER_PARAMS", "learn_thresholds",
@@ -49,7 +49,7 @@ DETECTOR_TUNINGS = ("segments", "events")
 DEFAULT_WAIT = {"vanilla": 0, "neutral": 3, "generated": 6}
 OTHER = "_other"
 PAPER_PARAMS = dict(normalisation="paper", use_angles=True, alpha=0.8, beta=0.4, gamma=1.0, codebook_size=2000,
-                    neighbours=2, weight_factor=3.0, arm_weight=0.0)
+                    neighbours=2, weight_factor=3.0, arm_weight=0.0, part_histograms=0, posture_words=0)
 
 
 class Cancelled(RuntimeError):
@@ -82,10 +82,16 @@ def _check_callbacks(cancelled):
 
 class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     """Defaults are the best measured here (rms form, no angle block, alpha 3, beta 1.5, the arm
-    block weighted 1.5, K 1000) with the paper's m = 2 (m = 8 classifies trimmed clips better:
-    0.92 against 0.90 on MSR Action3D, at the same online cost, but gave synthetic streams no clear
-    gain); the paper's are ``PAPER_PARAMS`` (unit norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm
-    block, K 2000, m 2, weight 3)."""
+    block weighted 1.5, K 1000, 128 posture words with 0.3 of each frame's vote) with the paper's
+    m = 2 (m = 8 classifies trimmed clips better: 0.92 against 0.90 on MSR Action3D, at the same
+    online cost, but gave synthetic streams no clear gain); the paper's are ``PAPER_PARAMS`` (unit
+    norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3, whole clips, no
+    posture words).
+
+    Posture words (``posture_words``, ``posture_weight``): a second codebook over
+    :func:`~.descriptor.posture` alone; each frame votes for its m nearest main words and its m
+    nearest posture words, whose bins follow the main ones in every histogram and word table. The
+    detector's SVMs read both; the trimmed-clip recognition head the main words only."""
 
     def __init__(self, variant: str = "neutral", alpha: float = 3.0, beta: float = 1.5, gamma: float = 1.0,
                  codebook_size: int = 1000, neighbours: int = 2, weight_factor: float = 3.0,
@@ -97,7 +103,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                  max_threshold_frames: int = 40_000, recognition_head: str = "sqrt",
                  detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
                  max_false_rate: float = 0.02, arm_weight: float = 1.5, cross_fit_folds: int = 2,
-                 tuning_repeats: int = 6, part_histograms: int = 3):
+                 tuning_repeats: int = 6, part_histograms: int = 3, posture_words: int = 128,
+                 posture_weight: float = 0.3):
         self.variant = variant
         self.alpha = alpha
         self.beta = beta
@@ -128,6 +135,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.cross_fit_folds = cross_fit_folds
         self.tuning_repeats = tuning_repeats
         self.part_histograms = part_histograms
+        self.posture_words = posture_words
+        self.posture_weight = posture_weight
 
     # -- validation ------------------------------------------------------------------------
     def _check_params(self):
@@ -147,6 +156,10 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             raise ValueError(f"tuning_repeats must be an integer >= 1, got {self.tuning_repeats!r}")
         if not (isinstance(self.part_histograms, (int, np.integer)) and self.part_histograms >= 0):
             raise ValueError(f"part_histograms must be an integer >= 0, got {self.part_histograms!r}")
+        if not (isinstance(self.posture_words, (int, np.integer)) and self.posture_words >= 0):
+            raise ValueError(f"posture_words must be an integer >= 0, got {self.posture_words!r}")
+        if not (isinstance(self.posture_weight, (int, float)) and 0.0 <= self.posture_weight < 1.0):
+            raise ValueError(f"posture_weight must be within [0, 1), got {self.posture_weight!r}")
         if self.recognition_head not in ("sqrt", "linear"):
             raise ValueError(f"recognition_head must be 'sqrt' or 'linear', got {self.recognition_head!r}")
         if self.detector_tuning not in DETECTOR_TUNINGS:
@@ -198,9 +211,29 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
 
     def _assign(self, x: np.ndarray):
         raw, valid = self._raw(x)
-        idx, w = self.codebook_.assign(self._weigh(raw), int(self.neighbours))
+        idx, w = self._soft_assign(self._weigh(raw))
         w = w * valid[:, None]
         return idx, w, valid
+
+    def _soft_assign(self, d: np.ndarray):
+        """Word indices and weights of weighted descriptors ``d``: the m nearest words of the main
+        codebook and, with a posture codebook, the m nearest of its words (indices after the main
+        ones), weighted ``1 - posture_weight`` and ``posture_weight``."""
+        m = int(self.neighbours)
+        idx, w = self.codebook_.assign(d, m)
+        pc = getattr(self, "posture_codebook_", None)
+        if pc is None:
+            return idx, w
+        pi, pw = pc.assign(posture(d, self.dim_), m)
+        share = np.float32(self.posture_weight)
+        return (np.concatenate([idx, pi + self.codebook_.size], axis=1),
+                np.concatenate([w * (np.float32(1.0) - share), pw * share], axis=1))
+
+    @property
+    def n_words_(self) -> int:
+        """Histogram bins: the main codebook's words, then the posture codebook's."""
+        pc = getattr(self, "posture_codebook_", None)
+        return self.codebook_.size + (pc.size if pc is not None else 0)
 
     # -- fitting ---------------------------------------------------------------------------
     def fit(self, X, y, progress: Callable[[float, str], None] | None = None,
@@ -286,14 +319,21 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         allv = np.concatenate([d[v] for d, (_, v) in zip(descs, raws)])
         self.codebook_ = Codebook(int(self.codebook_size), self.random_state,
                                   max_fit_samples=int(self.max_codebook_samples)).fit(allv)
+        # posture words: a second, small codebook of the body's shape alone (see descriptor.posture),
+        # so that a held bow, which the main words barely tell from standing, has words of its own
+        # without taking the main codebook's resolution from the arms (one codebook over both blocks
+        # cost drinking 0.06 of tpr on validation streams)
+        self.posture_codebook_ = None
+        if int(self.posture_words):
+            self.posture_codebook_ = Codebook(int(self.posture_words), self.random_state,
+                                              max_fit_samples=int(self.max_codebook_samples)).fit(posture(allv, self.dim_))
         _check_callbacks(cancelled)
         say(0.45, "histograms")
-        m = int(self.neighbours)
         assigns = []
         for d, (_, v) in zip(descs, raws):
-            idx, w = self.codebook_.assign(d, m)
+            idx, w = self._soft_assign(d)
             assigns.append((idx, w * v[:, None], v))
-        K = self.codebook_.size
+        K = self.n_words_
         H = np.stack([histogram(i, w, K, v) for i, w, v in assigns])
         ya = yi[owner]
         row_example = np.arange(len(assigns))  # the example each histogram row comes from (-1: mixed)
@@ -339,11 +379,16 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         # histograms, which classify whole clips better (+3 points on MSR Action3D); the detector
         # keeps the linear per-word weights above
         if self.recognition_head == "sqrt":
-            R = np.sqrt(H[whole])
+            # the main words only: posture words are for telling a held bow from standing still in a
+            # stream; on whole trimmed clips they only add noise (MSR Action3D cross-subject 0.887
+            # with them, 0.902 without, three seeds)
+            R = np.sqrt(H[whole][:, :self.codebook_.size])
             nr = np.median(np.linalg.norm(R, axis=1))
             self.rec_scale_ = float(1.0 / nr) if nr > 0 else 1.0
             Wr, br = self._fit_svms(R * self.rec_scale_, ya[whole], len(classes), scale=1.0)
-            self.Wr_, self.br_ = Wr.astype(np.float64) * self.rec_scale_, br
+            self.Wr_ = np.zeros((len(classes), K))
+            self.Wr_[:, :R.shape[1]] = Wr * self.rec_scale_
+            self.br_ = br
         else:
             self.rec_scale_ = 0.0
             self.Wr_, self.br_ = self.W_.astype(np.float64), self.b_.copy()
@@ -385,7 +430,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.training_summary_ = {
             "examples": int(len(X)), "frames": int(sum(len(x) for x in X)),
             "per_label": {l: int((y == l).sum()) for l in present},
-            "descriptors": int(len(allv)), "codebook_size": int(K),
+            "descriptors": int(len(allv)), "codebook_size": int(self.codebook_.size),
+            "posture_words": int(K - self.codebook_.size),
             "skipped_examples": int(len(skipped)),
             "part_histograms": int(stretch.sum()),
             "untuned_classes": list(self.untuned_classes_),
@@ -525,8 +571,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         out = []
         for x in self._check_x(X):
             idx, w, valid = self._assign(x)
-            out.append(histogram(idx, w, self.codebook_.size, valid))
-        return np.stack(out) * self.hist_scale_ if out else np.zeros((0, self.codebook_.size))
+            out.append(histogram(idx, w, self.n_words_, valid))
+        return np.stack(out) * self.hist_scale_ if out else np.zeros((0, self.n_words_))
 
     def decision_function(self, X) -> np.ndarray:
         """Trimmed-clip decisions ``(n, C)``: the recognition head on each sequence's histogram

@@ -102,11 +102,16 @@ def save_model(model: GestureModel, directory: str | os.PathLike) -> Path:
               "thresholds": np.asarray(est.thresholds_, np.float64),
               "Wr": np.asarray(est.Wr_, np.float64), "br": np.asarray(est.br_, np.float64),
               "extend": np.asarray(getattr(est, "extend_", np.zeros((len(est.classes_), 2))), np.float64)}
+    pc = getattr(est, "posture_codebook_", None)
+    if pc is not None:
+        arrays["posture_centres"] = pc.centres.astype(np.float32)
     state = {"classes": [str(c) for c in est.classes_], "lr_classes": [str(c) for c in est.lr_classes_],
              "dim": int(est.dim_), "negative_wait": int(est.negative_wait_),
              "neutral_index": int(est.neutral_index_), "hist_scale": float(est.hist_scale_),
              "sigma2": float(est.codebook_.sigma2), "rec_scale": float(est.rec_scale_),
              "summary": getattr(est, "training_summary_", {})}
+    if pc is not None:
+        state["posture_sigma2"] = float(pc.sigma2)
     doc = model.describe()
     doc["state"] = state
     doc["arrays"] = {k: [list(v.shape), str(v.dtype)] for k, v in arrays.items()}
@@ -154,7 +159,7 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
         _fail(mj, f"params: unknown parameter(s) {', '.join(sorted(unknown))}")
     try:
         # folders written before the arm block: their descriptor has none
-        est.set_params(**{"arm_weight": 0.0, **params})
+        est.set_params(**{"arm_weight": 0.0, "posture_words": 0, **params})
         est._check_params()
     except (ValueError, TypeError, UnknownJointSetError) as e:
         _fail(mj, f"params: {e}")
@@ -193,6 +198,21 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
     if cent.ndim != 2 or cent.shape[1] != feat or cent.shape[0] < 1:
         _fail(npz, f"centres: expected shape (K, {feat}), got {cent.shape}")
     K = cent.shape[0]
+    posture_codebook = None
+    if int(est.posture_words) or "posture_centres" in arrays:
+        pcent = arrays.get("posture_centres")
+        if pcent is None:
+            _fail(npz, f"array 'posture_centres' missing (params.posture_words is {est.posture_words})")
+        if pcent.dtype.kind not in "fi" or not np.isfinite(pcent).all() or pcent.ndim != 2 \
+                or pcent.shape[1] != dim or not 1 <= pcent.shape[0] <= int(est.posture_words):
+            _fail(npz, f"posture_centres: expected shape (1..{est.posture_words}, {dim}) finite numbers, "
+                       f"got {pcent.shape}")
+        try:
+            psigma2 = float(state["posture_sigma2"])
+        except (KeyError, TypeError, ValueError) as e:
+            _fail(mj, f"state: missing or malformed field ({e})")
+        posture_codebook = Codebook(len(pcent)).set_centres(pcent, psigma2)
+        K += len(pcent)
     if "extend" in arrays:  # models written before event widening have none: no widening
         a = arrays["extend"]
         if a.dtype.kind not in "fi" or not np.isfinite(a).all() or a.shape != (C, 2) or (a < 0).any():
@@ -209,7 +229,8 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
     est.descriptor_config_ = est._config()
     est.dim_ = dim
     est.rms_ = arrays["rms"].astype(np.float64)
-    est.codebook_ = Codebook(K).set_centres(cent, sigma2)
+    est.codebook_ = Codebook(len(cent)).set_centres(cent, sigma2)
+    est.posture_codebook_ = posture_codebook
     est.classes_ = np.array(classes)
     est.lr_classes_ = np.array(lr_classes)
     est.W_ = arrays["W"].astype(np.float32)

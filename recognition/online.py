@@ -46,7 +46,7 @@ import numpy as np
 from .descriptor import (_KERNELS, HIP, HIPS_RATIO, N_ANGLES, N_ARM, NECK, SHOULDER_RATIO, arm_block, arm_indices, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
                          _scale_candidate, _wrap, block_slices, canonical_coords, weight_vector)
 from .joints import get_joint_set
-from .online_kernels import canonical_into, pose_frame, soft_terms, track_frame
+from .online_kernels import canonical_into, pose_frame, scored_terms, track_frame
 
 __all__ = ["Detection", "DetectionCore", "OnlineDetector", "warm_up", "warm_up_in_background", "warming_up", "widen"]
 
@@ -647,10 +647,22 @@ class OnlineDetector:
         self.max_idle_frames = int(max_idle_frames)
         self.emit_neutral = emit_neutral
         self.C = len(est.classes_)
+        cb = est.codebook_
+        pc = getattr(est, "posture_codebook_", None)
         self._table = est.word_table_
+        # the posture words (none: K = 0) as the kernels take them: centres, 2σ², their word-table rows
+        # times their weight, scratch distances and nearest words
+        CL = est.word_table_.shape[1]
+        self._posture = (np.zeros((0, int(est.dim_)), dtype=np.float32), 1.0, np.zeros((0, CL), dtype=np.float32),
+                         np.zeros(0, dtype=np.float32), np.zeros(1, dtype=np.int64))
+        if pc is not None:  # the main words' rows and the posture words' rows, each times its weight
+            share = np.float32(est.posture_weight)
+            self._table = np.ascontiguousarray(est.word_table_[:cb.size] * (np.float32(1.0) - share))
+            self._posture = (pc.centres, 2.0 * pc.sigma2, np.ascontiguousarray(est.word_table_[cb.size:] * share),
+                             np.empty(pc.size, dtype=np.float32),
+                             np.empty(max(1, min(int(est.neighbours), pc.size)), dtype=np.int64))
         self._b = est.b_
         self._bias = np.asarray(est.b_, dtype=np.float64).tolist()
-        cb = est.codebook_
         # |x - c|² - |x|² = |c|² - 2 x·c: -2·C is exact (a power of two)
         self._cm2 = np.ascontiguousarray(-2.0 * cb.centres_t, dtype=np.float32)
         self._norms = cb.norms
@@ -686,7 +698,9 @@ class OnlineDetector:
         CL = self._table.shape[1]
         self._row = np.ones((n, CL + 1), dtype=np.float32)  # word-table terms | 1 (the step count)
         self._scoring_args = (self._cm2, self._norms, self._two_sigma2, self._table,
-                              np.empty((n, self._cm2.shape[1]), dtype=np.float32), np.empty(self._m, dtype=np.int64))
+                              np.empty((n, self._cm2.shape[1]), dtype=np.float32), np.empty(self._m, dtype=np.int64),
+                              *self._posture)
+
 
     @property
     def tracks(self) -> list[int]:
@@ -727,9 +741,9 @@ class OnlineDetector:
     def _score(self, d: np.ndarray) -> np.ndarray:
         """Soft-assigned word-table terms of descriptors ``d``: ``(n, C + L + 1)`` float32, the class
         terms (scores less the SVM bias), the probability terms and a last column of ones (a view
-        of a buffer: use it before the next call). Compiled: :func:`.online_kernels.soft_terms`."""
+        of a buffer: use it before the next call). Compiled: :func:`.online_kernels.scored_terms`."""
         scoring = self._scoring(len(d))
-        soft_terms(np.ascontiguousarray(d, dtype=np.float32), *scoring)
+        scored_terms(np.ascontiguousarray(d, dtype=np.float32), *scoring)
         return scoring[-1]
 
     def _scoring(self, n: int) -> tuple:

@@ -22,9 +22,11 @@ import numpy as np
 from numba import njit
 
 # canonical joints (numba reads these globals as constants when it compiles)
-from .descriptor import HIP, L_HIP, L_SHOULDER, NECK, R_HIP, R_SHOULDER
+from .descriptor import HIP, L_HIP, L_SHOULDER, NECK, POSTURE_CLIP, POSTURE_P_INDEX, R_HIP, R_SHOULDER
 
-__all__ = ["canonical_into", "pose_frame", "soft_terms", "track_frame", "track_push"]
+_P_NECK, _P_LS, _P_RS = POSTURE_P_INDEX
+
+__all__ = ["canonical_into", "pose_frame", "posture_terms", "scored_terms", "soft_terms", "track_frame", "track_push"]
 
 
 @njit(cache=True, nogil=True)
@@ -227,25 +229,76 @@ def soft_terms(d, cm2, norms, two_sigma2, table, dist, idx, out):
     _distances(d, cm2, norms, dist[:n])
     for i in range(n):
         _nearest(dist[i], idx, near)
-        v0 = near[0]
-        tot = 0.0
-        for j in range(m):
-            near[j] = np.exp((v0 - near[j]) / two_sigma2)
-            tot += near[j]
         for c in range(CL):
             out[i, c] = 0.0
-        for j in range(m):
-            wj = np.float32(near[j] / tot)
-            row = table[idx[j]]
-            for c in range(CL):
-                out[i, c] += wj * row[c]
+        _add_soft(near, idx, two_sigma2, table, out[i])
+
+
+@njit(cache=True, nogil=True)
+def _add_soft(near, idx, two_sigma2, table, out):
+    """Add to ``out[:CL]`` the rows ``idx`` of ``table`` weighted by the soft weights of their squared
+    distances ``near`` (ascending; overwritten): ``exp(-(d²_j - d²_nearest) / 2σ²)``, normalised."""
+    m = idx.shape[0]
+    CL = table.shape[1]
+    v0 = near[0]
+    tot = 0.0
+    for j in range(m):
+        near[j] = np.exp((v0 - near[j]) / two_sigma2)
+        tot += near[j]
+    for j in range(m):
+        wj = np.float32(near[j] / tot)
+        row = table[idx[j]]
+        for c in range(CL):
+            out[c] += wj * row[c]
+
+
+@njit(cache=True, nogil=True)
+def posture_terms(d, centres, two_sigma2, table, dist, idx, rows):
+    """Add the posture words' terms of descriptors ``d`` (n, width) float32 to ``rows[:, :CL]``: their
+    posture features (:func:`~.descriptor.posture`, in float32 like it), their squared distances to
+    the posture ``centres`` (K, dim) by differences (as :meth:`~.codebook.Codebook.nearest` in so few
+    dimensions) into the scratch ``dist`` (K,), and the soft-assigned rows of ``table`` (the posture
+    words' rows of the word table, already times the posture weight) over the ``len(idx)`` nearest."""
+    n = d.shape[0]
+    K, dim = centres.shape
+    near = np.empty(idx.shape[0])
+    lim = np.float32(POSTURE_CLIP)
+    zero = np.float32(0.0)
+    p = np.empty(dim, dtype=np.float32)
+    for i in range(n):
+        w2 = zero
+        for k in range(dim):
+            a = d[i, _P_LS * dim + k] - d[i, _P_RS * dim + k]
+            w2 += a * a
+        width = np.sqrt(w2)
+        for k in range(dim):
+            v = d[i, _P_NECK * dim + k] / width if width > zero else zero
+            p[k] = min(max(v, -lim), lim)
+        for j in range(K):
+            t = zero
+            for k in range(dim):
+                e = p[k] - centres[j, k]
+                t += e * e
+            dist[j] = t
+        _nearest(dist, idx, near)
+        _add_soft(near, idx, two_sigma2, table, rows[i])
+
+
+@njit(cache=True, nogil=True)
+def scored_terms(d, cm2, norms, two_sigma2, table, dist, idx, pcentres, ptwo_sigma2, ptable, pdist, pidx, out):
+    """:func:`soft_terms` of the main words, then :func:`posture_terms` added (``pcentres`` (K, dim): the
+    posture words; none, K = 0, for a model without them)."""
+    soft_terms(d, cm2, norms, two_sigma2, table, dist, idx, out)
+    if pcentres.shape[0]:
+        posture_terms(d, pcentres, ptwo_sigma2, ptable, pdist, pidx, out)
 
 
 @njit(cache=True, nogil=True)
 def track_frame(can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint, arm_shoulder,
-                w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, rows):
+                w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, pcentres, ptwo_sigma2, ptable,
+                pdist, pidx, rows):
     """One frame of tracks in one call: :func:`track_push` of their canonical joints ``can``, then
-    :func:`soft_terms` of the descriptors that are ready, which are moved to the front of ``out_d``
+    :func:`scored_terms` of the descriptors that are ready, which are moved to the front of ``out_d``
     / ``out_fid`` (their terms in ``rows``). Returns how many are ready."""
     track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint, arm_shoulder,
                w, raw, out_d, out_fid, ok)
@@ -256,14 +309,16 @@ def track_frame(can, slots, fid, last, count, ring, scale0, cand0, layout, const
                 out_d[k] = out_d[i]
                 out_fid[k] = out_fid[i]
             k += 1
-    soft_terms(out_d[:k], cm2, norms, two_sigma2, table, dist, idx, rows)
+    scored_terms(out_d[:k], cm2, norms, two_sigma2, table, dist, idx, pcentres, ptwo_sigma2, ptable, pdist, pidx, rows)
     return k
 
 
 @njit(cache=True, nogil=True)
 def pose_frame(poses, take, can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint,
-               arm_shoulder, w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, rows):
+               arm_shoulder, w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, pcentres,
+               ptwo_sigma2, ptable, pdist, pidx, rows):
     """:func:`track_frame` from the raw flat poses (:func:`canonical_into` first, into ``can``)."""
     canonical_into(poses, take, can)
     return track_frame(can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint,
-                       arm_shoulder, w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, rows)
+                       arm_shoulder, w, raw, out_d, out_fid, ok, cm2, norms, two_sigma2, table, dist, idx, pcentres,
+                       ptwo_sigma2, ptable, pdist, pidx, rows)

@@ -300,7 +300,7 @@ def test_import_train_evaluate_compare_and_manage_models(page):
         trained = next(m for m in http.get("/api/models").json() if m["name"] == "neutral model")
         params = http.get(f"/api/models/{trained['id']}").json()["params"]
     assert params["arm_weight"] == 0 and params["max_false_rate"] == 0.02 and params["codebook_size"] == 48
-    assert params["part_histograms"] == 0
+    assert params["part_histograms"] == 0 and params["posture_words"] == 0
     shot(page, "training")
     _train(page, "vanilla model", "vanilla")
 

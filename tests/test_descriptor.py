@@ -130,6 +130,49 @@ def test_codebook_nearest_and_soft_weights():
         Codebook(10).fit(np.zeros((0, 4)))
 
 
+def test_codebook_in_few_dimensions_compares_by_differences():
+    # far from the origin the expansion |x|² - 2x·c + |c|² cancels in float32 to more than the
+    # distances between neighbouring words: a 2-D codebook compares by differences instead
+    rng = np.random.default_rng(1)
+    x = (rng.normal(size=(4000, 2)) * 0.05 + [0.1, -1.4]).astype(np.float32)
+    cb = Codebook(128, random_state=0).fit(x)
+    idx, d2 = cb.nearest(x[:500], 2)
+    brute = ((x[:500, None, :].astype(np.float64) - cb.centres[None]) ** 2).sum(-1)
+    np.testing.assert_array_equal(idx[:, 0], brute.argmin(1))
+    np.testing.assert_allclose(d2[:, 0], brute.min(1), rtol=1e-5, atol=1e-9)
+
+
+def test_posture_is_neck_over_shoulder_width_in_any_weighting():
+    from gesturelets.recognition.descriptor import POSTURE_CLIP, posture
+    from gesturelets.recognition.joints import CANONICAL
+
+    J = {n: i for i, n in enumerate(CANONICAL.joints)}
+    rng = np.random.default_rng(2)
+    kp = generate_clips(1, seed=5, labels=["bowing"])[0].tracks[0].keypoints
+    cfg = DescriptorConfig()
+    raw, valid = raw_descriptors(kp, cfg)
+    rms = block_rms([raw[valid]], 2)
+    d = weigh(raw[valid], 2, 3.0, 1.5, 1.0, "rms", rms, use_angles=False, arm_weight=1.5)
+    got = posture(d, 2)
+    # the same ratio from the raw P block, from the unit-normed paper form and from a norm cap
+    p = raw[valid][:, :28].reshape(-1, 14, 2)  # every joint but the hip centre (the last one)
+    width = np.linalg.norm(p[:, J["l_shoulder"]] - p[:, J["r_shoulder"]], axis=1, keepdims=True)
+    np.testing.assert_allclose(got, np.clip(p[:, J["neck"]] / width, -POSTURE_CLIP, POSTURE_CLIP), rtol=1e-5, atol=1e-6)
+    for other in (weigh(raw[valid], 2, 0.8, 0.4, 1.0, "paper", None, use_angles=True),
+                  weigh(raw[valid], 2, 3.0, 1.5, 1.0, "rms", rms, use_angles=False, clip=0.5, arm_weight=1.5)):
+        np.testing.assert_allclose(posture(other, 2), got, rtol=1e-4, atol=1e-5)
+    # upright, the neck sits about 1.4 shoulder widths above the hips (y points down); a bow seen
+    # from the front brings it down towards them while the torso-scaled P block hardly moves
+    assert -2.2 < float(np.median(got[:5, 1])) < -1.0
+    assert got[:, 1].max() - got[:, 1].min() > 0.2
+    # shoulders on one point (a side view or both unseen): no ratio, zero; huge ratios are clipped
+    flat = d[:3].copy()
+    flat[:, 4:6] = flat[:, 6:8]
+    assert (posture(flat, 2) == 0).all()
+    flat[:, 4:6] += rng.normal(size=(3, 2)).astype(np.float32) * 1e-6
+    assert (np.abs(posture(flat, 2)) <= POSTURE_CLIP).all()
+
+
 def test_as_index():
     from gesturelets.recognition.descriptor import as_index
 

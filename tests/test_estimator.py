@@ -34,7 +34,7 @@ def fitted(data):
 def test_fit_predict_score(fitted, data):
     (X, y), (Xt, yt) = data
     assert list(fitted.classes_) == ["clapping", "jumping", "waving", "neutral"]
-    assert fitted.W_.shape == (4, fitted.codebook_.size)
+    assert fitted.W_.shape == (4, fitted.codebook_.size + fitted.posture_codebook_.size) == (4, fitted.n_words_)
     pred = fitted.predict(Xt)
     assert set(pred) <= set(fitted.classes_)
     assert fitted.decision_function(Xt).shape == (len(Xt), 4)
@@ -363,3 +363,28 @@ def test_part_histograms_train_the_detector_not_the_recognition_head(data, monke
     assert est.training_summary_["part_histograms"] == detector - head
     with pytest.raises(ValueError, match="part_histograms"):
         BagOfGesturelets(part_histograms=-1).fit(X, y)
+
+
+def test_posture_words_are_bins_after_the_main_words(data):
+    """With posture words each frame votes for its m nearest main words and its m nearest posture
+    words (weights 1 - posture_weight and posture_weight); without them the histograms are the main
+    codebook's alone."""
+    from gesturelets.recognition.descriptor import posture
+
+    (X, y), (Xt, yt) = data
+    est = BagOfGesturelets(codebook_size=40, random_state=0, posture_words=16, posture_weight=0.25).fit(X, y)
+    assert est.posture_codebook_.size == 16 and est.n_words_ == 56 and est.W_.shape[1] == 56
+    assert est.training_summary_["posture_words"] == 16 and est.training_summary_["codebook_size"] == 40
+    raw, valid = est._raw(np.asarray(Xt[0], dtype=np.float32))
+    d = est._weigh(raw[valid])
+    idx, w = est._soft_assign(d)
+    assert idx.shape == (len(d), 4) and (idx[:, :2] < 40).all() and (idx[:, 2:] >= 40).all()
+    np.testing.assert_allclose(w[:, :2].sum(1), 0.75, rtol=1e-6)
+    np.testing.assert_allclose(w[:, 2:].sum(1), 0.25, rtol=1e-6)
+    np.testing.assert_array_equal(idx[:, 2], est.posture_codebook_.nearest(posture(d, 2), 1)[0][:, 0] + 40)
+    assert est.get_params()["posture_words"] == 16 and est.score(Xt, yt) > 0.5
+    off = BagOfGesturelets(codebook_size=40, random_state=0, posture_words=0).fit(X, y)
+    assert off.posture_codebook_ is None and off.n_words_ == 40 and off.histograms(Xt).shape == (len(Xt), 40)
+    for bad in ({"posture_words": -1}, {"posture_words": 2.5}, {"posture_weight": 1.0}, {"posture_weight": -0.1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            BagOfGesturelets(**bad).fit(X, y)

@@ -44,7 +44,38 @@ def test_round_trip(model, saved):
     np.testing.assert_allclose(a.extend_, b.extend_)
     assert [d.to_dict() for d in a.detect(x)] == [d.to_dict() for d in b.detect(x)]
     with np.load(saved / "arrays.npz", allow_pickle=False) as z:
-        assert set(z.files) == {"centres", "rms", "W", "b", "V", "c", "thresholds", "Wr", "br", "extend"}
+        assert set(z.files) == {"centres", "rms", "W", "b", "V", "c", "thresholds", "Wr", "br", "extend",
+                                "posture_centres"}
+        assert z["W"].shape[1] == len(z["centres"]) + len(z["posture_centres"])
+    np.testing.assert_array_equal(a.posture_codebook_.centres, b.posture_codebook_.centres)
+    assert b.posture_codebook_.sigma2 == a.posture_codebook_.sigma2
+
+
+def test_posture_words_must_match_their_arrays(saved, tmp_path):
+    import shutil
+    with np.load(saved / "arrays.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    d = tmp_path / "no-posture"
+    shutil.copytree(saved, d)
+    np.savez_compressed(d / "arrays.npz", **{k: v for k, v in arrays.items() if k != "posture_centres"})
+    with pytest.raises(ModelFormatError, match="posture_centres.*missing"):
+        load_model(d)
+    np.savez_compressed(d / "arrays.npz", **{**arrays, "posture_centres": arrays["posture_centres"][:, :1]})
+    with pytest.raises(ModelFormatError, match="posture_centres: expected shape"):
+        load_model(d)
+    # a folder written before posture words (no such parameter, no such array): they are off
+    doc = json.loads((saved / "model.json").read_text())
+    del doc["params"]["posture_words"], doc["params"]["posture_weight"], doc["state"]["posture_sigma2"]
+    K = len(arrays["centres"])
+    old = {k: v for k, v in arrays.items() if k != "posture_centres"}
+    for k in ("W", "V", "Wr"):
+        old[k] = arrays[k][:, :K]
+    (d / "model.json").write_text(json.dumps(doc))
+    np.savez_compressed(d / "arrays.npz", **old)
+    est = load_model(d).estimator
+    assert est.posture_words == 0 and est.posture_codebook_ is None and est.n_words_ == K
+    x = generate_clips(1, seed=32, labels=["waving"])[0].tracks[0].keypoints
+    assert est.frame_scores(x)[0].shape == (len(x), len(doc["labels"]))
 
 
 def test_model_without_widening_still_loads(saved, tmp_path):

@@ -21,9 +21,10 @@ def _fit(**params):
     return BagOfGesturelets(codebook_size=40, random_state=0, **params).fit(X, y)
 
 
-@pytest.fixture(scope="module", params=["rms", "rms+angles", "rms-no-arm", "rms-m8", "paper"])
+@pytest.fixture(scope="module", params=["rms", "rms+angles", "rms-no-arm", "rms-no-posture", "rms-m8", "paper"])
 def model(request):
     params = {"rms": {}, "rms+angles": {"use_angles": True}, "rms-no-arm": {"arm_weight": 0.0},
+              "rms-no-posture": {"posture_words": 0},
               "rms-m8": {"neighbours": 8},
               "paper": {"normalisation": "paper", "use_angles": True, "neighbours": 3}}[request.param]
     return _fit(**params)
@@ -113,7 +114,7 @@ def test_descriptors_and_scores_equal_batch(model, tracks, together):
         np.testing.assert_array_max_ulp(online_d, ref, maxulp=1)
         # scores: the batch formula on each row (float32 rounding apart: Codebook.nearest adds |x|²
         # before the soft weights, and several people share one product)
-        rows = [est.codebook_.assign(ref[i:i + 1], int(est.neighbours)) for i in range(len(ref))]
+        rows = [est._soft_assign(ref[i:i + 1]) for i in range(len(ref))]
         idx, w = np.concatenate([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
         s_ref = (w[:, :, None] * est.word_table_[idx]).sum(axis=1)[:, :C] + est.b_
         online_s = np.stack([got[t][st + int(i)][0] for i in frames])

@@ -13,14 +13,19 @@ from ..errors import UserError
 DEFAULT_MODEL_PARAMS = dict(variant="neutral", alpha=3.0, beta=1.5, gamma=1.0, codebook_size=1500, neighbours=2,
                             weight_factor=3.0, normalisation="rms", use_angles=False, random_state=0)
 DEFAULT_MODEL_SEED = 0
-DEFAULT_MODEL_PER_CLASS = 100
+DEFAULT_MODEL_PER_CLASS = 150
 # neutral standing clips per clips of each other label in the default model's training set. A robot
-# mostly watches people standing still, and the shipped model calls bowing on them about twice a
-# minute on continuous synthetic streams (bowing tnr 0.78). More neutral clips cut that (ratio 3:
-# 0.72 false alarms a minute in all, bowing tnr 0.93) but cost bowing tpr in both protocols (0.61-0.66
-# against 0.71-0.75 in the paper's), and the training seed moves these figures as much; so 1 for now
+# mostly watches people standing still; before posture words the default model called bowing on them
+# about twice a minute on continuous synthetic streams (bowing tnr 0.78), and more neutral clips cut
+# that (ratio 3: 0.72 false alarms a minute in all, bowing tnr 0.93) but cost bowing tpr in both
+# protocols (0.61-0.66 against 0.71-0.75 in the paper's). Posture words did better (0.49 false bows a
+# minute, bowing tnr 0.92, tpr 0.78-0.81 in the paper's protocol), so 1
 DEFAULT_MODEL_NEUTRAL_RATIO = 1
 DEFAULT_MODEL_CANDIDATES = 5
+# the most false alarms a minute a default-model candidate may give on the validation streams to rank
+# on its tpr: with posture words, training seeds at the same tnr differed 1.4 to 2.3 a minute (one
+# gesture's false events tripled) for 0.02 of weakest tpr
+DEFAULT_MODEL_MAX_FALSE_ALARMS = 1.5
 
 
 def _progress(prefix: str):
@@ -63,7 +68,8 @@ def _model_params(args) -> dict:
                       ("seed", "random_state"), ("negative_wait", "negative_wait"),
                       ("detector_tuning", "detector_tuning"), ("max_false_rate", "max_false_rate"),
                       ("arm_weight", "arm_weight"), ("tuning_repeats", "tuning_repeats"),
-                      ("part_histograms", "part_histograms")):
+                      ("part_histograms", "part_histograms"), ("posture_words", "posture_words"),
+                      ("posture_weight", "posture_weight")):
         v = getattr(args, arg, None)
         if v is not None:
             params[name] = v
@@ -118,6 +124,12 @@ def _add_model_options(p, defaults: bool = False):
                    help="histograms of short stretches (10-30%% of its frames) of each example the detector's "
                         "SVMs also train on, so frame scores rise over every part of a gesture (default 3; 0: "
                         "whole examples only, as the paper)")
+    p.add_argument("--posture-words", type=int, default=None, dest="posture_words",
+                   help="words of a second, small codebook of the body's shape alone (the neck over the "
+                        "shoulder width), so a bow seen from the front has words of its own (default 128; "
+                        "0: one codebook, as the paper)")
+    p.add_argument("--posture-weight", type=float, default=None, dest="posture_weight",
+                   help="the share of each frame's vote that goes to its posture words (default 0.3)")
     p.add_argument("--labels", default=None, help="target gestures a,b,...; other labels become negatives")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--subjects", default=None, help="use only the sequences of these subjects a,b,... (meta subject)")
@@ -225,7 +237,8 @@ def _parse_grid(text: str) -> dict:
     names = {"codebook": "codebook_size", "weight-factor": "weight_factor", "weight_factor": "weight_factor",
              "neighbours": "neighbours", "alpha": "alpha", "beta": "beta", "gamma": "gamma", "variant": "variant",
              "codebook_size": "codebook_size", "use-angles": "use_angles", "use_angles": "use_angles",
-             "mirror": "mirror", "arm-weight": "arm_weight", "arm_weight": "arm_weight"}
+             "mirror": "mirror", "arm-weight": "arm_weight", "arm_weight": "arm_weight",
+             "posture-words": "posture_words", "posture_words": "posture_words"}
     for part in filter(None, (p.strip() for p in text.split(";"))):
         if "=" not in part:
             raise UserError(f"--grid: expected name=v1,v2;... got {part!r}")
@@ -233,7 +246,7 @@ def _parse_grid(text: str) -> dict:
         k = k.strip()
         if k not in names:
             raise UserError(f"--grid: unknown parameter {k!r}; known: alpha, beta, gamma, arm-weight, codebook, "
-                            f"neighbours, weight-factor, variant, use-angles, mirror")
+                            f"neighbours, weight-factor, variant, use-angles, mirror, posture-words")
         out = []
         for v in vals.split(","):
             v = v.strip()
@@ -243,7 +256,7 @@ def _parse_grid(text: str) -> dict:
                         raise ValueError
                     out.append(v.lower() in ("true", "1"))
                     continue
-                out.append(int(v) if names[k] in ("codebook_size", "neighbours") else
+                out.append(int(v) if names[k] in ("codebook_size", "neighbours", "posture_words") else
                            v if names[k] == "variant" else float(v))
             except ValueError:
                 raise UserError(f"--grid: {k}: not a valid value: {v!r}") from None
@@ -395,12 +408,14 @@ def _bench(args) -> int:
 
 # --- build-default-model ---------------------------------------------------------------------
 
-def _selection_score(streams: dict) -> tuple[bool, float, float]:
+def _selection_score(streams: dict) -> tuple[bool, bool, float, float]:
     """How a default-model candidate ranks on validation streams: every class's tnr at least the
-    paper's lowest (0.96) first, then its weakest class's tpr, then the mean tpr."""
+    paper's lowest (0.96) first, then at most :data:`DEFAULT_MODEL_MAX_FALSE_ALARMS` false alarms a
+    minute, then its weakest class's tpr, then the mean tpr."""
     per = streams["per_class"].values()
     tpr = [r["tpr"] or 0.0 for r in per]
-    return (min(r["tnr"] or 0.0 for r in per) >= 0.96, min(tpr), sum(tpr) / len(tpr))
+    return (min(r["tnr"] or 0.0 for r in per) >= 0.96,
+            float(streams["false_alarms_per_min"]) <= DEFAULT_MODEL_MAX_FALSE_ALARMS, min(tpr), sum(tpr) / len(tpr))
 
 
 def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int = DEFAULT_MODEL_PER_CLASS,
@@ -437,10 +452,12 @@ def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int
     for k in range(int(candidates)):
         model = train_model(train, {**DEFAULT_MODEL_PARAMS, "random_state": seed + k}, progress=progress,
                             name="default (synthetic)")
-        score = _selection_score(evaluate_streams(model, validation, repeats=eval_repeats, seed=seed)) \
-            if choose else None
+        score = None
+        if choose:
+            val = evaluate_streams(model, validation, repeats=eval_repeats, seed=seed)
+            score = (_selection_score(val), val["false_alarms_per_min"])
         ranked.append((score, k, model))
-    _, k, model = max(ranked, key=lambda r: (r[0], -r[1]))  # the best; the first seed on a tie
+    _, k, model = max(ranked, key=lambda r: (r[0] and r[0][0], -r[1]))  # the best; the first seed on a tie
     test = generate_clips(max(5, per_class // 4), seed=seed + 2000, labels=ALL_LABELS)
     rec = evaluate_recognition(model, test)
     st = evaluate_streams(model, test, repeats=eval_repeats, seed=seed)
@@ -451,13 +468,14 @@ def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int
                                    "neutral_per_class": per_class * int(neutral_ratio)}
     if choose:
         model.training["selection"] = {
-            "criterion": "every class's tnr >= 0.96, then the weakest class's tpr, then the mean tpr, "
-                         "on validation streams",
+            "criterion": f"every class's tnr >= 0.96, then at most {DEFAULT_MODEL_MAX_FALSE_ALARMS} false "
+                         "alarms a minute, then the weakest class's tpr, then the mean tpr, on validation streams",
             "validation": {"per_class": val_per_class, "seed": seed + 1000},
             "chosen_random_state": seed + k,
             "candidates": [{"random_state": seed + j, "all_tnr_at_least_0.96": sc[0],
-                            "min_tpr": round(sc[1], 4), "mean_tpr": round(sc[2], 4)}
-                           for sc, j, _ in ranked]}
+                            "false_alarms_per_min": fa, f"false_alarms_at_most_{DEFAULT_MODEL_MAX_FALSE_ALARMS}": sc[1],
+                            "min_tpr": round(sc[2], 4), "mean_tpr": round(sc[3], 4)}
+                           for (sc, fa), j, _ in ranked]}
     model.metrics.update({
         "heldout_synthetic_recognition_accuracy": rec["accuracy"],
         "heldout_synthetic_streams": {"repeats": eval_repeats, "seed": seed + 2000,

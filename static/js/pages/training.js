@@ -5,7 +5,7 @@ import { badge, clear, errorSlot, fmtDate, fmtNum, h, progressBar, selectOf, toa
 
 export const title = "Training";
 
-export const PAPER_DEFAULTS = { alpha: 0.8, beta: 0.4, gamma: 1, codebook_size: 2000, neighbours: 2, weight_factor: 3, arm_weight: 0, max_false_rate: 0.02, part_histograms: 0 };
+export const PAPER_DEFAULTS = { alpha: 0.8, beta: 0.4, gamma: 1, codebook_size: 2000, neighbours: 2, weight_factor: 3, arm_weight: 0, max_false_rate: 0.02, part_histograms: 0, posture_words: 0 };
 const PARAMS = [
   ["alpha", "α — velocity weight", 0.05, 0],
   ["beta", "β — acceleration weight", 0.05, 0],
@@ -16,6 +16,7 @@ const PARAMS = [
   ["arm_weight", "arm block weight — elbows and wrists from their shoulder (0: the paper's descriptor)", 0.5, 0],
   ["max_false_rate", "most false-alarm time a gesture may add for detected time", 0.01, 0],
   ["part_histograms", "stretches of each clip the detector also trains on (0: whole clips, the paper)", 1, 0],
+  ["posture_words", "posture words — a small codebook of the body's shape (0: one codebook, the paper)", 1, 0],
 ];
 const VARIANTS = [["neutral", "neutral (resets on a neutral class — paper's best)"], ["vanilla", "vanilla (threshold only)"], ["generated", "generated (waits for negatives)"]];
 const FINISHED = new Set(["succeeded", "failed", "cancelled"]);
