@@ -187,7 +187,7 @@ class TrainingIn(BaseModel):
     posture_words: int = Field(128, ge=0, le=2000, description="words of a second, small codebook of the "
                                "body's shape alone (the neck over the shoulder width: a bow seen from the "
                                "front); 0 gives the paper's single codebook")
-    posture_weight: float = Field(0.3, ge=0, lt=1, description="the share of each frame's vote that goes to its "
+    posture_weight: float = Field(0.15, ge=0, lt=1, description="the share of each frame's vote that goes to its "
                                   "posture words")
     seed: int = 0
 

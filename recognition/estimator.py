@@ -82,7 +82,7 @@ def _check_callbacks(cancelled):
 
 class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     """Defaults are the best measured here (rms form, no angle block, alpha 3, beta 1.5, the arm
-    block weighted 1.5, K 1000, 128 posture words with 0.3 of each frame's vote) with the paper's
+    block weighted 1.5, K 1000, 128 posture words with 0.15 of each frame's vote) with the paper's
     m = 2 (m = 8 classifies trimmed clips better: 0.92 against 0.90 on MSR Action3D, at the same
     online cost, but gave synthetic streams no clear gain); the paper's are ``PAPER_PARAMS`` (unit
     norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3, whole clips, no
@@ -91,7 +91,11 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     Posture words (``posture_words``, ``posture_weight``): a second codebook over
     :func:`~.descriptor.posture` alone; each frame votes for its m nearest main words and its m
     nearest posture words, whose bins follow the main ones in every histogram and word table. The
-    detector's SVMs read both; the trimmed-clip recognition head the main words only."""
+    detector's SVMs read both; the trimmed-clip recognition head the main words only. A weight of
+    0.15 kept the synthetic bowing gain of 0.3 (tpr 0.83 against 0.71 without) and cost real MSR
+    Action3D arm gestures less (high arm wave 0.84 and hand clap 0.87 over three seeds, against 0.79
+    and 0.82 with 0.3 and 0.85 and 0.90 without); the shipped synthetic model uses 0.3 (fewer false
+    alarms on synthetic streams: 1.7 against 2.0 a minute)."""
 
     def __init__(self, variant: str = "neutral", alpha: float = 3.0, beta: float = 1.5, gamma: float = 1.0,
                  codebook_size: int = 1000, neighbours: int = 2, weight_factor: float = 3.0,
@@ -104,7 +108,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                  detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
                  max_false_rate: float = 0.02, arm_weight: float = 1.5, cross_fit_folds: int = 2,
                  tuning_repeats: int = 6, part_histograms: int = 3, posture_words: int = 128,
-                 posture_weight: float = 0.3):
+                 posture_weight: float = 0.15):
         self.variant = variant
         self.alpha = alpha
         self.beta = beta

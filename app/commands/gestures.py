@@ -10,8 +10,12 @@ from pathlib import Path
 
 from ..errors import UserError
 
+# posture_weight 0.3, not the estimator's 0.15: on synthetic streams it gave fewer false alarms for the
+# same bowing (1.7 against 2.0 a minute, three seeds); the estimator's default is lower because real
+# MSR Action3D arm gestures lost more with 0.3 (see BagOfGesturelets)
 DEFAULT_MODEL_PARAMS = dict(variant="neutral", alpha=3.0, beta=1.5, gamma=1.0, codebook_size=1500, neighbours=2,
-                            weight_factor=3.0, normalisation="rms", use_angles=False, random_state=0)
+                            weight_factor=3.0, normalisation="rms", use_angles=False, random_state=0,
+                            posture_weight=0.3)
 DEFAULT_MODEL_SEED = 0
 DEFAULT_MODEL_PER_CLASS = 150
 # neutral standing clips per clips of each other label in the default model's training set. A robot
@@ -129,7 +133,8 @@ def _add_model_options(p, defaults: bool = False):
                         "shoulder width), so a bow seen from the front has words of its own (default 128; "
                         "0: one codebook, as the paper)")
     p.add_argument("--posture-weight", type=float, default=None, dest="posture_weight",
-                   help="the share of each frame's vote that goes to its posture words (default 0.3)")
+                   help="the share of each frame's vote that goes to its posture words (default 0.15; the "
+                        "shipped synthetic model 0.3)")
     p.add_argument("--labels", default=None, help="target gestures a,b,...; other labels become negatives")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--subjects", default=None, help="use only the sequences of these subjects a,b,... (meta subject)")
