@@ -203,6 +203,8 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
         pcent = arrays.get("posture_centres")
         if pcent is None:
             _fail(npz, f"array 'posture_centres' missing (params.posture_words is {est.posture_words})")
+        if not int(est.posture_words):
+            _fail(npz, "array 'posture_centres' present but params.posture_words is 0")
         if pcent.dtype.kind not in "fi" or not np.isfinite(pcent).all() or pcent.ndim != 2 \
                 or pcent.shape[1] != dim or not 1 <= pcent.shape[0] <= int(est.posture_words):
             _fail(npz, f"posture_centres: expected shape (1..{est.posture_words}, {dim}) finite numbers, "

@@ -701,7 +701,6 @@ class OnlineDetector:
                               np.empty((n, self._cm2.shape[1]), dtype=np.float32), np.empty(self._m, dtype=np.int64),
                               *self._posture)
 
-
     @property
     def tracks(self) -> list[int]:
         return list(self._slots)

@@ -63,6 +63,12 @@ def test_posture_words_must_match_their_arrays(saved, tmp_path):
     np.savez_compressed(d / "arrays.npz", **{**arrays, "posture_centres": arrays["posture_centres"][:, :1]})
     with pytest.raises(ModelFormatError, match="posture_centres: expected shape"):
         load_model(d)
+    doc0 = json.loads((saved / "model.json").read_text())
+    doc0["params"]["posture_words"] = 0
+    (d / "model.json").write_text(json.dumps(doc0))
+    np.savez_compressed(d / "arrays.npz", **arrays)
+    with pytest.raises(ModelFormatError, match="posture_centres' present but params.posture_words is 0"):
+        load_model(d)
     # a folder written before posture words (no such parameter, no such array): they are off
     doc = json.loads((saved / "model.json").read_text())
     del doc["params"]["posture_words"], doc["params"]["posture_weight"], doc["state"]["posture_sigma2"]

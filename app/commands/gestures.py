@@ -453,16 +453,13 @@ def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int
     choose = int(candidates) > 1
     val_per_class = max(5, per_class // 2)
     validation = generate_clips(val_per_class, seed=seed + 1000, labels=ALL_LABELS) if choose else None
-    ranked = []  # (score on the validation streams, or None when there is no choice; index; model)
+    ranked = []  # (score on the validation streams, or None when there is no choice; index; model; false alarms)
     for k in range(int(candidates)):
         model = train_model(train, {**DEFAULT_MODEL_PARAMS, "random_state": seed + k}, progress=progress,
                             name="default (synthetic)")
-        score = None
-        if choose:
-            val = evaluate_streams(model, validation, repeats=eval_repeats, seed=seed)
-            score = (_selection_score(val), val["false_alarms_per_min"])
-        ranked.append((score, k, model))
-    _, k, model = max(ranked, key=lambda r: (r[0] and r[0][0], -r[1]))  # the best; the first seed on a tie
+        val = evaluate_streams(model, validation, repeats=eval_repeats, seed=seed) if choose else None
+        ranked.append((_selection_score(val) if val else None, k, model, val and val["false_alarms_per_min"]))
+    _, k, model, _ = max(ranked, key=lambda r: (r[0], -r[1]))  # the best; the first seed on a tie
     test = generate_clips(max(5, per_class // 4), seed=seed + 2000, labels=ALL_LABELS)
     rec = evaluate_recognition(model, test)
     st = evaluate_streams(model, test, repeats=eval_repeats, seed=seed)
@@ -480,7 +477,7 @@ def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int
             "candidates": [{"random_state": seed + j, "all_tnr_at_least_0.96": sc[0],
                             "false_alarms_per_min": fa, f"false_alarms_at_most_{DEFAULT_MODEL_MAX_FALSE_ALARMS}": sc[1],
                             "min_tpr": round(sc[2], 4), "mean_tpr": round(sc[3], 4)}
-                           for (sc, fa), j, _ in ranked]}
+                           for sc, j, _, fa in ranked]}
     model.metrics.update({
         "heldout_synthetic_recognition_accuracy": rec["accuracy"],
         "heldout_synthetic_streams": {"repeats": eval_repeats, "seed": seed + 2000,
