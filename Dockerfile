@@ -59,9 +59,7 @@ ENV PATH=/opt/venv/bin:$PATH
 
 WORKDIR /opt/gesturelets
 COPY pyproject.toml README.md NOTICE ./
-COPY inference ./inference
-COPY recognition ./recognition
-COPY app ./app
+COPY gesturelets ./gesturelets
 COPY static ./static
 COPY openapi ./openapi
 

@@ -254,7 +254,7 @@ def test_upload_extract_label_with_mouse_and_keyboard_persists_over_reload(page)
 
 
 def _synthetic_folder(server) -> Path:
-    from gesturelets.recognition.skeleton_file import write_skeleton_file
+    from gesturelets.skeletons.sequence_file import write_skeleton_file
     from gesturelets.recognition.synthetic import generate_clips
     folder = server.import_dir / "synthetic"
     folder.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """The dashboard's files without a browser: every module it imports exists, nothing is fetched from
 the network, the vendored library carries its licence, and the generated joint-set table matches
-recognition/joints.py (regenerate with ``python tests/test_dashboard_static.py --write``)."""
+gesturelets/skeletons/joints.py (regenerate with ``python tests/test_dashboard_static.py --write``)."""
 from __future__ import annotations
 
 import json
@@ -11,7 +11,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 STATIC = REPO / "static"
 JOINT_SETS_JS = STATIC / "js" / "joint_sets.js"
-HEADER = ("// Generated from recognition/joints.py (the one place that knows joint orders).\n"
+HEADER = ("// Generated from gesturelets/skeletons/joints.py (the one place that knows joint orders).\n"
           "// tests/test_dashboard_static.py fails when this copy is out of date; regenerate with\n"
           "//   .venv/bin/python tests/test_dashboard_static.py --write\n")
 
@@ -19,7 +19,7 @@ IMPORT_RE = re.compile(r"""(?:^|\n)\s*(?:import|export)\s[^;]*?from\s+["']([^"']
 
 
 def joint_sets_source() -> str:
-    from gesturelets.recognition.joints import JOINT_SETS
+    from gesturelets.skeletons.joints import JOINT_SETS
     data = {name: js.to_dict() for name, js in JOINT_SETS.items()}
     return HEADER + "export const JOINT_SETS = " + json.dumps(data, separators=(",", ":")) + ";\n"
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from gesturelets.recognition import datasets as D
-from gesturelets.recognition.joints import get_joint_set
-from gesturelets.recognition.skeleton_file import (SkeletonFormatError, SkeletonSequence, Segment, Track,
+from gesturelets.skeletons.joints import get_joint_set
+from gesturelets.skeletons.sequence_file import (SkeletonFormatError, SkeletonSequence, Segment, Track,
                                                    write_skeleton_file)
 
 MSR_SCREEN = "msr_action3d/MSRAction3DSkeleton_20joints_screen.tar.gz"

@@ -5,7 +5,7 @@ import pytest
 from gesturelets.recognition.codebook import Codebook, histogram
 from gesturelets.recognition.descriptor import (DescriptorConfig, OnlineFeatures, block_rms, block_slices,
                                                 canonical_coords, raw_descriptors, weigh)
-from gesturelets.recognition.joints import UnknownJointSetError, mirror
+from gesturelets.skeletons.joints import UnknownJointSetError, mirror
 from gesturelets.recognition.synthetic import generate_clips
 
 
@@ -144,7 +144,7 @@ def test_codebook_in_few_dimensions_compares_by_differences():
 
 def test_posture_is_neck_over_shoulder_width_in_any_weighting():
     from gesturelets.recognition.descriptor import POSTURE_CLIP, posture
-    from gesturelets.recognition.joints import CANONICAL
+    from gesturelets.skeletons.joints import CANONICAL
 
     J = {n: i for i, n in enumerate(CANONICAL.joints)}
     rng = np.random.default_rng(2)

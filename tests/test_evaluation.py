@@ -9,7 +9,7 @@ import pytest
 from gesturelets.recognition.estimator import BagOfGesturelets
 from gesturelets.recognition.evaluation import (bootstrap_intervals, evaluate_continuous, evaluate_streams,
                                                 format_annex_table)
-from gesturelets.recognition.skeleton_file import Segment, SkeletonSequence, Track
+from gesturelets.skeletons.sequence_file import Segment, SkeletonSequence, Track
 from gesturelets.recognition.synthetic import generate_clips, generate_streams
 from gesturelets.recognition.ward import SEGMENT_TYPES, frame_types, rates_from_counts, ward_counts
 

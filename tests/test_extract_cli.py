@@ -15,7 +15,7 @@ from conftest import FIXTURES
 from gesturelets.app import cli
 from gesturelets.inference.pipeline import PosePipeline, extract_sequence
 from gesturelets.inference.sources import FrameSource, open_source
-from gesturelets.recognition.skeleton_file import read_skeleton_file
+from gesturelets.skeletons.sequence_file import read_skeleton_file
 
 CLIP = FIXTURES / "pose2sim_multiperson.mp4"
 
@@ -176,7 +176,7 @@ def test_tracks_on_the_real_multiperson_videos(shared_data, video):
     foreground are found in every frame, each keeps one id (no fragment, no swap: the hip centre
     never jumps more than half a torso between frames); the third person, far in the background,
     is too small at this size (she is tracked at 640x480, see the closing note)."""
-    from gesturelets.recognition.joints import to_canonical
+    from gesturelets.skeletons.joints import to_canonical
 
     with open_source(shared_data / "videos" / video, resize=(320, 240)) as src:
         seq = extract_sequence(src, "movenet")

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from gesturelets.recognition import joints
-from gesturelets.recognition.skeleton_file import (
+from gesturelets.skeletons import joints
+from gesturelets.skeletons.sequence_file import (
     SkeletonFormatError, Segment, read_skeleton_file, sequence_from_dict, write_skeleton_file)
 
 

@@ -184,7 +184,7 @@ def test_default_model_ships():
 
 def test_train_model_errors_progress_and_cancel():
     from gesturelets.recognition.estimator import Cancelled
-    from gesturelets.recognition.skeleton_file import SkeletonSequence
+    from gesturelets.skeletons.sequence_file import SkeletonSequence
 
     clips = generate_clips(2, seed=33, labels=["waving", "clapping"])
     with pytest.raises(ValueError, match="unknown training parameter"):

@@ -67,7 +67,7 @@ def test_copies_exist_and_are_not_docker_ignored():
         assert not _ignored(src), f"COPY {src}: excluded by .dockerignore"
     pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
     needed = {"pyproject.toml", pyproject["project"]["readme"]}
-    needed |= {d.split("/")[0] for d in pyproject["tool"]["setuptools"]["package-dir"].values()}
+    needed |= {inc.rstrip("*") for inc in pyproject["tool"]["setuptools"]["packages"]["find"]["include"]}
     needed |= {"static"}  # the dashboard, served from beside the code (editable install)
     assert needed <= set(copied), needed - set(copied)
     for heavy in (".venv", ".git", "tests", "out", "data"):

@@ -165,7 +165,7 @@ def test_skeleton_upload_labels_and_download(live_server):
         assert http.get(f"/api/clips/{cid}").json()["segments"] == 3
         sk = http.get(f"/api/clips/{cid}/skeletons")
         assert sk.status_code == 200 and sk.headers["content-type"] == "application/json"
-        from gesturelets.recognition.skeleton_file import sequence_from_dict
+        from gesturelets.skeletons.sequence_file import sequence_from_dict
         seq = sequence_from_dict(sk.json())
         assert [s.label for s in seq.segments] == ["neutral", "waving", "clapping"]
         assert seq.tracks[0].keypoints.shape == (40, 17, 3) and np.isnan(seq.tracks[0].keypoints[0, 3, 0])

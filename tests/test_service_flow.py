@@ -13,7 +13,7 @@ from test_service_api import upload_ready
 
 
 def _synthetic_uploads(http, per_class: int, seed: int) -> list[dict]:
-    from gesturelets.recognition.skeleton_file import sequence_to_dict
+    from gesturelets.skeletons.sequence_file import sequence_to_dict
     from gesturelets.recognition.synthetic import generate_clips
 
     clips = []

@@ -145,7 +145,7 @@ def test_first_run_installs_and_activates_the_default_model_once(server_factory,
 
 
 def test_extraction_runs_beside_a_training_job_and_training_cancels(live_server):
-    from gesturelets.recognition.skeleton_file import sequence_to_dict
+    from gesturelets.skeletons.sequence_file import sequence_to_dict
     from gesturelets.recognition.synthetic import generate_clips
 
     with live_server.client() as http:

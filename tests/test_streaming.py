@@ -571,7 +571,7 @@ def test_stream_client_from_a_network_camera(live_server, http_stream_url, capsy
 
 def test_stream_client_skeleton_file_and_bad_token(live_server, tmp_path, capsys):
     from gesturelets.app.cli import main
-    from gesturelets.recognition.skeleton_file import write_skeleton_file
+    from gesturelets.skeletons.sequence_file import write_skeleton_file
 
     seq, _ = _gesture_stream()
     path = tmp_path / "stream.json"

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from gesturelets.recognition import synthetic as S
-from gesturelets.recognition.joints import get_joint_set, to_canonical
-from gesturelets.recognition.skeleton_file import read_skeleton_file, write_skeleton_file
+from gesturelets.skeletons.joints import get_joint_set, to_canonical
+from gesturelets.skeletons.sequence_file import read_skeleton_file, write_skeleton_file
 
 COCO = get_joint_set("coco17")
 J = {n: i for i, n in enumerate(COCO.joints)}

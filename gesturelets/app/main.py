@@ -1,0 +1,263 @@
+"""The FastAPI application: ``create_app(settings=None)``.
+
+Startup (lifespan): open storage (SQLite WAL under ``GESTURE_DATA_DIR``), mark jobs interrupted by a
+restart failed, start the job runners, install the shipped default gesture model on first run and
+load the active model into ``app.state.active_model`` (streams read it per frame) and compile the online
+detector's kernels for it in a background thread (a first stream would otherwise wait for the
+compiler, seconds once per installation; later starts load them from numba's cache). Every router in
+``app/routers/`` is included (``ROUTERS``).
+The dashboard (``static/``) is served at ``/``.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import threading
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from gesturelets.app import metrics, streaming
+from gesturelets.app.routers import ROUTERS
+from gesturelets.app.active_model import ActiveModel
+from gesturelets.app.errors import UserError
+from gesturelets.app.jobs import JobHub, JobManager
+from gesturelets.app.settings import Settings
+from gesturelets.app.storage import NotFound, Storage, new_id
+
+log = logging.getLogger("gesturelets.app")
+
+STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+API_DESCRIPTION = (
+    "Camera frames in; people's skeletons, track ids and gesture events out. Upload and label clips, train and "
+    "evaluate gesture models, switch the live model.\n\n"
+    "Auth: mutating endpoints need `Authorization: Bearer TOKEN` when the server has GESTURE_API_TOKEN; "
+    "WebSockets take `?token=TOKEN`. Errors: every error is JSON `{\"detail\": \"...\"}` saying what to do.\n\n"
+    "Jobs (clip extraction, dataset import, training, evaluation) run in worker processes; follow them with "
+    "GET /api/jobs/{id} or the WebSocket `/ws/jobs`, which sends `{\"type\": \"jobs\", \"jobs\": [Job, ...]}` "
+    "(the queued and running ones) on connect, then `{\"type\": \"job\", \"job\": Job}` on every change "
+    "(state, progress, message); a wrong or missing token closes it with code 4401. The streaming WebSockets "
+    "(/ws/stream, /ws/sources/{id}) are documented in openapi/websocket.md.\n\n"
+    "This document is generated from the app: `gesturelets openapi --out openapi/openapi.json`.")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("gesturelets")
+    except PackageNotFoundError:
+        return "0"
+
+
+def install_default_model(storage: Storage, settings: Settings) -> str | None:
+    """First run: copy the shipped default gesture model (or GESTURE_GESTURE_MODEL) into models/."""
+    try:
+        from gesturelets.recognition.model_io import default_model_dir, load_model
+    except ImportError as e:
+        log.warning("no gesture model installed: recognition.model_io is unavailable (%s)", e)
+        return None
+    src = Path(settings.gesture_model).expanduser() if settings.gesture_model else Path(default_model_dir())
+    if not src.is_dir():
+        log.warning("no gesture model installed: %s is not a folder", src)
+        return None
+    model_id = new_id("m")
+    work = storage.new_tmp_dir("default-model-")
+    try:
+        shutil.copytree(src, work / "model")
+        model = load_model(work / "model")
+        from gesturelets.app.worker import model_info
+        info = model_info(model)
+        os.replace(work / "model", storage.model_dir(model_id))
+        storage.insert_model(model_id, "default" if not settings.gesture_model else src.name, "default", info)
+    except Exception as e:
+        log.error("could not install the default gesture model from %s: %s", src, e)
+        shutil.rmtree(storage.model_dir(model_id), ignore_errors=True)
+        return None
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    storage.set_active_model(model_id)
+    return model_id
+
+
+def load_active_model(storage: Storage, holder: ActiveModel) -> None:
+    row = storage.active_model_row()
+    if row is None:
+        return
+    try:
+        from gesturelets.recognition.model_io import load_model
+        holder.set(row["id"], row["name"], load_model(storage.model_dir(row["id"])))
+        log.info("active gesture model: %s (%s)", row["name"], row["id"])
+    except Exception as e:  # keep serving: streams run without gesture detection, the dashboard shows why
+        log.error("could not load the active gesture model %s: %s; activate another one", row["id"], e)
+
+
+def warm_up_detector(holder: ActiveModel) -> threading.Thread | None:
+    """Compile the online detector's kernels for the active model in a background thread (streams
+    meanwhile send skeletons and start detecting gestures when it is done)."""
+    ref = holder.current
+    if ref is None:
+        return None
+    from gesturelets.recognition.online import warm_up_in_background
+
+    def done(seconds: float, error: Exception | None) -> None:
+        if error is not None:
+            log.error("warming up the online detector failed (%s: %s); the first stream compiles it",
+                      type(error).__name__, error)
+        else:
+            log.info("online detector ready in %.2f s", seconds)
+    return warm_up_in_background(ref.model, done)
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI):
+    settings: Settings = app.state.settings
+    storage = Storage(settings.data_dir)
+    recovered = storage.startup_recovery()
+    if recovered["jobs_failed"]:
+        log.warning("marked %d jobs interrupted by the restart as failed", recovered["jobs_failed"])
+    hub = JobHub()
+    jobs = JobManager(storage, hub, max_jobs=settings.max_jobs, cancel_grace_s=settings.job_cancel_grace_s)
+    app.state.storage, app.state.job_hub, app.state.jobs = storage, hub, jobs
+    if not storage.list_models():
+        install_default_model(storage, settings)
+    load_active_model(storage, app.state.active_model)
+    warm_up_detector(app.state.active_model)
+    app.state.streaming_enabled = True
+    try:
+        yield
+    finally:
+        try:
+            await streaming.shutdown_streaming(app)
+        except Exception:
+            log.exception("stopping the streaming service failed")
+        jobs.shutdown()
+        storage.close()
+        app.state.storage = app.state.jobs = None
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:5]:
+        loc = [str(x) for x in err.get("loc", ()) if x not in ("body",)]
+        where = ".".join(loc[1:] if loc and loc[0] in ("query", "path", "header") else loc) or "body"
+        msg = err.get("msg", "invalid")
+        if err.get("type") == "json_invalid":
+            msg = "the body is not valid JSON"
+            where = "body"
+        parts.append(f"{where}: {msg}")
+    more = len(exc.errors()) - 5
+    return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        if exc.status_code == 404 and detail == "Not Found":
+            detail = f"no such endpoint or file: {request.url.path}"
+        elif exc.status_code == 405 and detail == "Method Not Allowed":
+            detail = f"{request.method} is not allowed on {request.url.path}"
+        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": _validation_message(exc)}, status_code=422)
+
+    @app.exception_handler(NotFound)
+    async def not_found(request: Request, exc: NotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(UserError)
+    async def user_error(request: Request, exc: UserError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=400)
+
+    @app.exception_handler(Exception)
+    async def internal_error(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return JSONResponse({"detail": f"internal server error ({type(exc).__name__}); the server log has the "
+                                       f"details"}, status_code=500)
+
+
+class _RequestCounter:
+    """Pure ASGI middleware counting answered requests by method and status class."""
+
+    def __init__(self, app: Any):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        status = {"code": 500}
+
+        async def wrapped(message):
+            if message["type"] == "http.response.start":
+                status["code"] = message["status"]
+            await send(message)
+        try:
+            await self.app(scope, receive, wrapped)
+        finally:
+            metrics.HTTP_REQUESTS.labels(method=scope.get("method", "?"), status=f"{status['code'] // 100}xx").inc()
+
+
+def _custom_openapi(app: FastAPI):
+    def build() -> dict:
+        if app.openapi_schema:
+            return app.openapi_schema
+        doc = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+        schemas.pop("HTTPValidationError", None)
+        schemas.pop("ValidationError", None)
+        if "Error" not in schemas:
+            from gesturelets.app.schemas import Error
+            schemas["Error"] = Error.model_json_schema()
+
+        def fix(node: Any) -> None:
+            if isinstance(node, dict):
+                if node.get("$ref") == "#/components/schemas/HTTPValidationError":
+                    node["$ref"] = "#/components/schemas/Error"
+                for k, v in node.items():
+                    if k == "422" and isinstance(v, dict):
+                        v["description"] = "invalid input (the detail names the field)"
+                    fix(v)
+            elif isinstance(node, list):
+                for v in node:
+                    fix(v)
+        fix(doc["paths"])
+        app.openapi_schema = doc
+        return doc
+    return build
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    app = FastAPI(title="gesturelets", version=_version(), description=API_DESCRIPTION, lifespan=lifespan)
+    app.state.settings = settings
+    app.state.active_model = ActiveModel()
+    app.state.storage = app.state.jobs = None
+    app.state.streaming_enabled = False
+    _install_error_handlers(app)
+    app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins), allow_credentials=False,
+                       allow_methods=["GET", "POST", "PUT", "DELETE", "OPTIONS"],
+                       allow_headers=["Authorization", "Content-Type", "Range"],
+                       expose_headers=["Content-Range", "Accept-Ranges", "Content-Length", "Content-Disposition"])
+    app.add_middleware(_RequestCounter)
+    for router in ROUTERS:
+        app.include_router(router)
+    app.openapi = _custom_openapi(app)
+    if STATIC_DIR.is_dir():
+        app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
+    return app
+
+
+def openapi_document() -> dict:
+    """The OpenAPI document of the app (what ``gesturelets openapi`` writes to openapi/openapi.json)."""
+    return create_app(Settings(_env_file=None)).openapi()

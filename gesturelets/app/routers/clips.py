@@ -1,0 +1,169 @@
+"""Clips: upload (video or skeleton files) -> extraction job; list, get, skeletons, video, labels, delete."""
+from __future__ import annotations
+
+import json
+import mimetypes
+import os
+import shutil
+from pathlib import Path
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
+from fastapi.responses import FileResponse
+from starlette.responses import MalformedRangeHeader, RangeNotSatisfiable
+
+from gesturelets.app.deps import Auth, get_jobs, get_settings, get_storage
+from gesturelets.app.jobs import JobManager, JobSpec
+from gesturelets.app.schemas import Clip, ClipUpload, Job
+from gesturelets.app.settings import Settings
+from gesturelets.app.storage import NotFound, Storage, new_id
+from gesturelets.app.uploads import multipart_body_schema, receive_upload
+from gesturelets.app.worker import SKELETON_FORMATS, VIDEO_EXTENSIONS, upload_format
+from gesturelets.app.routers.common import errors
+
+router = APIRouter(prefix="/api/clips", tags=["clips"])
+
+ACCEPTED = (f"upload a video ({', '.join(VIDEO_EXTENSIONS)}) or a skeleton file: "
+            + "; ".join(SKELETON_FORMATS.values()))
+
+
+def _accept(filename: str, content_type: str) -> str | None:
+    return upload_format(filename)
+
+
+def start_extraction(storage: Storage, jobs: JobManager, settings: Settings, clip_id: str, upload_path: Path,
+                     fmt: str) -> None:
+    work = storage.new_tmp_dir(f"extract-{clip_id}-")
+    clip_dir = storage.clip_dir(clip_id)
+    job_id = storage.get_clip(clip_id)["job_id"]
+
+    def on_progress(frac: float, message: str) -> None:
+        storage.update_clip(clip_id, state="extracting", progress=frac)
+
+    def on_done(summary: dict) -> dict:
+        produced = work / "skeletons.json"
+        try:
+            storage.get_clip(clip_id)
+        except NotFound:
+            shutil.rmtree(work, ignore_errors=True)
+            return {"clip_id": clip_id, "deleted": True}
+        os.replace(produced, clip_dir / "skeletons.json")
+        shutil.rmtree(work, ignore_errors=True)
+        storage.update_clip(clip_id, state="ready", progress=1.0, error=None, frames=summary["frames"],
+                            fps=summary["fps"], width=summary.get("width"), height=summary.get("height"),
+                            joint_set=summary["joint_set"], space=summary.get("space", "image"),
+                            tracks=summary["tracks"], segments=summary.get("segments", []))
+        return {"clip_id": clip_id, "frames": summary["frames"], "tracks": len(summary["tracks"])}
+
+    def on_fail(state: str, error: str) -> None:
+        shutil.rmtree(work, ignore_errors=True)
+        storage.update_clip(clip_id, state="failed", error=error if state == "failed" else "extraction cancelled")
+
+    jobs.submit(JobSpec(job_id=job_id, task="extract", what=f"reading {upload_path.name}", payload={
+        "upload_path": str(upload_path), "skeletons_path": str(work / "skeletons.json"), "work_dir": str(work),
+        "format": fmt, "pose_model": settings.pose_model, "max_frames": settings.max_skeleton_upload_frames},
+        on_done=on_done, on_fail=on_fail, on_progress=on_progress))
+
+
+@router.post("", status_code=202, response_model=ClipUpload, dependencies=[Auth],
+             responses=errors(400, 401, 413, 415),
+             openapi_extra=multipart_body_schema(ACCEPTED),
+             summary="Upload a video or skeleton file; extraction runs as a background job")
+async def upload_clip(request: Request, settings: Settings = Depends(get_settings),
+                      storage: Storage = Depends(get_storage), jobs: JobManager = Depends(get_jobs)) -> ClipUpload:
+    up = await receive_upload(request, storage.tmp_dir, settings.max_upload_bytes, _accept, ACCEPTED)
+    if up.size == 0:
+        up.discard()
+        raise HTTPException(400, f"the uploaded file {up.filename!r} is empty")
+    clip_id = new_id("c")
+    clip_dir = storage.clip_dir(clip_id)
+    try:
+        clip_dir.mkdir(parents=True)
+        dest = clip_dir / up.filename
+        os.replace(up.path, dest)
+        kind = "video" if up.kind == "video" else "skeletons"
+        clip, job = storage.create_clip_with_job(clip_id, Path(up.filename).stem or up.filename, kind, up.filename,
+                                                 up.kind, {"clip_id": clip_id, "format": up.kind})
+    except BaseException:
+        up.discard()
+        shutil.rmtree(clip_dir, ignore_errors=True)
+        raise
+    start_extraction(storage, jobs, settings, clip_id, dest, up.kind)
+    return ClipUpload(clip=Clip.of(storage.get_clip(clip_id)), job=Job.of(storage.get_job(job["id"])))
+
+
+@router.get("", response_model=list[Clip], summary="List clips (newest first)")
+def list_clips(state: str | None = Query(None, pattern="^(pending|extracting|ready|failed)$"),
+               limit: int = Query(1000, ge=1, le=10000), offset: int = Query(0, ge=0, le=10 ** 9),
+               storage: Storage = Depends(get_storage)) -> list[Clip]:
+    return [Clip.of(r) for r in storage.list_clips(state, limit, offset)]
+
+
+@router.get("/{clip_id}", response_model=Clip, responses=errors(404))
+def get_clip(clip_id: str, storage: Storage = Depends(get_storage)) -> Clip:
+    return Clip.of(storage.get_clip(clip_id))
+
+
+@router.delete("/{clip_id}", status_code=204, dependencies=[Auth], responses=errors(401, 404),
+               summary="Delete a clip, its files and labels (its extraction job is cancelled)")
+def delete_clip(clip_id: str, storage: Storage = Depends(get_storage), jobs: JobManager = Depends(get_jobs)) -> Response:
+    clip = storage.get_clip(clip_id)
+    if clip["state"] in ("pending", "extracting") and clip["job_id"]:
+        jobs.cancel(clip["job_id"])
+    storage.delete_clip(clip_id)
+    return Response(status_code=204)
+
+
+def ensure_ready(clip: dict) -> None:
+    if clip["state"] != "ready":
+        extra = f": {clip['error']}" if clip["state"] == "failed" and clip["error"] else \
+            "; wait for its extraction job to finish" if clip["state"] != "failed" else ""
+        raise HTTPException(409, f"clip {clip['id']} is {clip['state']}, not ready{extra}")
+
+
+@router.get("/{clip_id}/skeletons", responses={**errors(404, 409), 200: {
+    "description": "skeleton-sequence/1 JSON document (segments = the clip's current labels)",
+    "content": {"application/json": {"schema": {"type": "object"}}}}},
+    summary="Download the skeletons as a skeleton-sequence file")
+def get_skeletons(clip_id: str, storage: Storage = Depends(get_storage)) -> Response:
+    clip = storage.get_clip(clip_id)
+    ensure_ready(clip)
+    path = storage.clip_dir(clip_id) / "skeletons.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise HTTPException(404, f"clip {clip_id} has no skeleton file on disk; upload it again") from None
+    doc["segments"] = clip["segments"]
+    name = Path(clip["name"]).stem or clip_id
+    return Response(json.dumps(doc, separators=(",", ":")), media_type="application/json",
+                    headers={"Content-Disposition": f'inline; filename="{_ascii(name)}.skeletons.json"'})
+
+
+def _ascii(s: str) -> str:
+    return "".join(c if c.isascii() and c.isprintable() and c not in '"\\' else "_" for c in s)
+
+
+@router.get("/{clip_id}/video", responses={**errors(400, 404, 416), 200: {"description": "the uploaded video",
+            "content": {"video/mp4": {}}}, 206: {"description": "the requested byte range"}},
+            summary="Download the uploaded video (HTTP Range requests supported for seeking)")
+def get_video(clip_id: str, request: Request, storage: Storage = Depends(get_storage)) -> Response:
+    clip = storage.get_clip(clip_id)
+    if not clip["has_video"] or not clip["upload_file"]:
+        raise HTTPException(404, f"clip {clip_id} has no video (it was uploaded as {clip['upload_format']})")
+    path = storage.clip_dir(clip_id) / clip["upload_file"]
+    if not path.is_file():
+        raise HTTPException(404, f"the video of clip {clip_id} is missing on disk")
+    media = mimetypes.guess_type(path.name)[0] or "application/octet-stream"
+    if path.suffix.lower() == ".mkv":
+        media = "video/x-matroska"
+    resp = FileResponse(path, media_type=media, filename=None)
+    rng = request.headers.get("range")
+    if rng is not None:
+        size = path.stat().st_size
+        try:
+            resp._parse_range_header(rng, size)
+        except MalformedRangeHeader as e:
+            raise HTTPException(400, f"malformed Range header {rng!r}: {e.content}; use e.g. 'bytes=0-1023'")
+        except RangeNotSatisfiable:
+            raise HTTPException(416, f"range {rng!r} is outside the video's {size} bytes",
+                                headers={"Content-Range": f"bytes */{size}"})
+    return resp

@@ -1,0 +1,21 @@
+"""``/ws/stream``: the tablet's live stream (frames in, people + track ids + gesture events out).
+
+The protocol is in ``openapi/websocket.md``; the session logic in :mod:`gesturelets.app.streaming`.
+"""
+from __future__ import annotations
+
+from fastapi import APIRouter, WebSocket
+
+from gesturelets.app.streaming import StreamSession, authorize_websocket, get_stream_service
+
+router = APIRouter(tags=["streaming"])
+
+
+@router.websocket("/ws/stream")
+async def ws_stream(websocket: WebSocket) -> None:
+    """Frames (binary JPEG/PNG, optionally after a ``frame`` header) or ``skeletons`` messages in;
+    one ``result`` per processed frame out. A wrong or missing ``?token=`` closes with 4401."""
+    service = get_stream_service(websocket.app)
+    if not await authorize_websocket(websocket):
+        return
+    await StreamSession(service, websocket).run()

@@ -1,0 +1,108 @@
+"""What every pose model plugin shares: the session, the three stages, and the call."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from gesturelets.inference.geometry import Letterbox, check_frame
+from gesturelets.inference.types import Person
+
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+
+
+class BasePoseConfig(BaseModel):
+    """Fields every pose model config has."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    #: processing resolution (W, H): frames are fitted into it (aspect kept), then padded
+    size: tuple[int, int] = (320, 240)
+    #: people scoring below this are dropped
+    person_threshold: float = Field(default=0.2, ge=0.0, le=1.0)
+    #: joints scoring below this are reported missing (NaN, score 0)
+    keypoint_threshold: float = Field(default=0.1, ge=0.0, le=1.0)
+    #: an .onnx file to use instead of the shipped weights
+    weights: str | None = None
+
+    @field_validator("size", mode="before")
+    @classmethod
+    def _parse_size(cls, v: Any) -> Any:
+        if isinstance(v, str):
+            return parse_size(v)
+        return v
+
+    @field_validator("size")
+    @classmethod
+    def _check_size(cls, v: tuple[int, int]) -> tuple[int, int]:
+        if v[0] < 16 or v[1] < 16 or v[0] > 4096 or v[1] > 4096:
+            raise ValueError(f"processing size {v[0]}x{v[1]} out of range (16..4096 per side)")
+        return v
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"320x240"`` -> (320, 240)."""
+    try:
+        w, h = str(text).lower().replace("*", "x").split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise ValueError(f"size must look like 320x240, got {text!r}") from None
+
+
+class PoseModel:
+    """A pose network plus its pre- and post-processing.
+
+    ``model(frame_bgr) -> list[Person]`` with keypoints in original-frame pixels. The stages are
+    public so a benchmark can time them: ``preprocess(frame) -> (tensor, letterbox)``,
+    ``infer(tensor) -> raw outputs``, ``postprocess(raw, letterbox) -> list[Person]``.
+    """
+
+    name: ClassVar[str] = ""
+    joint_set: ClassVar[str] = ""
+    weights_file: ClassVar[str] = ""
+
+    def __init__(self, config: BasePoseConfig, execution=None):
+        from gesturelets.inference.sessions import create_session
+
+        self.config = config
+        path = Path(config.weights) if config.weights else WEIGHTS_DIR / self.weights_file
+        self.weights_path = path
+        self.session = create_session(path, execution)
+        self.input_name = self.session.get_inputs()[0].name
+        self.output_names = [o.name for o in self.session.get_outputs()]
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return tuple(self.config.size)
+
+    def preprocess(self, frame: np.ndarray) -> tuple[np.ndarray, Letterbox]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def infer(self, tensor: np.ndarray) -> list[np.ndarray]:
+        return self.session.run(self.output_names, {self.input_name: tensor})
+
+    def postprocess(self, outputs: list[np.ndarray], lb: Letterbox) -> list[Person]:  # pragma: no cover
+        raise NotImplementedError
+
+    def __call__(self, frame: np.ndarray) -> list[Person]:
+        frame = check_frame(frame)
+        tensor, lb = self.preprocess(frame)
+        return self.postprocess(self.infer(tensor), lb)
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name} {self.size[0]}x{self.size[1]}>"
+
+
+def person_from_keypoints(kp: np.ndarray, score: float, box: tuple[float, float, float, float] | None = None) -> Person:
+    """Build a Person from (J, 3) x, y, score with missing joints already NaN; box from joints if not given."""
+    kp = np.asarray(kp, dtype=np.float32)
+    if box is None:
+        ok = np.isfinite(kp[:, 0])
+        if ok.any():
+            xs, ys = kp[ok, 0], kp[ok, 1]
+            box = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
+        else:
+            box = (float("nan"),) * 4
+    return Person(keypoints=kp, box=tuple(float(b) for b in box), score=float(score))

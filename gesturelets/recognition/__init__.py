@@ -1,0 +1,5 @@
+"""Skeletons to gestures: gesturelet descriptors, the codebook, the bag-of-gesturelets recogniser,
+its online detector, dataset loaders, the synthetic generator and Ward metrics.
+
+Never imports onnxruntime, OpenCV or FastAPI. Submodules are imported on demand.
+"""

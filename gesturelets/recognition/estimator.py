@@ -1,0 +1,918 @@
+"""The bag-of-gesturelets estimator (Meshry, Hussein & Torki, WACV 2016), scikit-learn style.
+
+``fit(X, y)``: X a list of ``(T, J, C)`` pose arrays of one joint set (param ``joint_set``), y their
+labels. Training:
+
+1. gesturelet descriptors of every example and of its left/right mirror (``mirror``);
+2. block RMS (the ``"rms"`` form) and a k-means codebook of ``codebook_size`` words;
+3. soft-binned (``neighbours`` nearest words) L1 histograms per example → one linear SVM per class
+   (one-vs-all; examples of no target class are negatives for all) → per-word class weights;
+   a frame's class score is its soft-assigned word weights plus the SVM bias, so the mean score of a
+   segment is the SVM decision on its histogram and the best segment is a maximum subarray;
+   the detector's SVMs also train on ``part_histograms`` histograms of short stretches of each
+   example (:func:`part_histograms`), so that the frame scores rise over every part of a gesture,
+   not only over a whole one; the trimmed-clip recognition head trains on whole examples only;
+4. per-class thresholds on the running maximum-subarray sum, minimising
+   ``weight_factor · missed + false alarms`` on *streams* built from the training examples
+   (concatenated in random order, negatives included), with scores from a 2-fold cross-fit so the
+   thresholds see held-out scores; then (``detector_tuning="segments"``, the default) the detector
+   itself is run over those streams for a grid of per-class frame-score shifts, thresholds and
+   event widenings (``extend_``: the part of a gesture before and after its best-scoring frames),
+   and each class keeps the setting with the least weighted binary error on *frames* (missed
+   gesture time vs false-alarm time, as Ward's metrics count them) that adds at most
+   ``max_false_rate`` false-alarm time to the untouched detector's — see :func:`tune_detector`;
+5. a multinomial logistic regression on histograms gives each detection's probability.
+
+Variants: ``vanilla`` fires when the running sum crosses the threshold; ``generated`` adds mixing
+histograms (the end of one example joined to the start of another) as negatives and waits for
+``negative_wait`` consecutive negative frame scores before emitting, so an event ends where the
+gesture ends; ``neutral`` trains a neutral class (the ``neutral_label`` examples and every
+non-target label) whose detection resets all detectors, and emits when the score has turned
+negative (``negative_wait``, default 2).
+"""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin
+
+from gesturelets.recognition.codebook import Codebook, histogram
+from gesturelets.recognition.descriptor import DescriptorConfig, block_rms, posture, raw_descriptors, weigh, weight_vector
+from gesturelets.skeletons.joints import get_joint_set, mirror as mirror_poses
+
+__all__ = ["BagOfGesturelets", "Cancelled", "VARIANTS", "kadane", "DEFAULT_WAIT", "PAPER_PARAMS", "learn_thresholds",
+           "tune_detector", "DETECTOR_TUNINGS"]
+
+VARIANTS = ("neutral", "vanilla", "generated")
+DETECTOR_TUNINGS = ("segments", "events")
+DEFAULT_WAIT = {"vanilla": 0, "neutral": 3, "generated": 6}
+OTHER = "_other"
+PAPER_PARAMS = dict(normalisation="paper", use_angles=True, alpha=0.8, beta=0.4, gamma=1.0, codebook_size=2000,
+                    neighbours=2, weight_factor=3.0, arm_weight=0.0, part_histograms=0, posture_words=0)
+
+
+class Cancelled(RuntimeError):
+    """A long job's ``cancelled()`` callback said stop."""
+
+
+def kadane(scores: np.ndarray) -> tuple[float, int, int]:
+    """Maximum subarray of a 1-D score array: (sum, start, end exclusive); (0, 0, 0) if all <= 0."""
+    best, bs, be = 0.0, 0, 0
+    run, rs = 0.0, 0
+    for i, v in enumerate(np.asarray(scores, dtype=np.float64).tolist()):
+        if run <= 0.0:
+            run, rs = v, i
+        else:
+            run += v
+        if run > best:
+            best, bs, be = run, rs, i + 1
+    return best, bs, be
+
+
+def is_negative_label(label: str) -> bool:
+    """Labels ``other`` and ``other:...`` (distractors) are negatives unless named in ``labels``."""
+    return label == "other" or label.startswith("other:")
+
+
+def _check_callbacks(cancelled):
+    if cancelled is not None and cancelled():
+        raise Cancelled("cancelled")
+
+
+class BagOfGesturelets(ClassifierMixin, BaseEstimator):
+    """Defaults are the best measured here (rms form, no angle block, alpha 3, beta 1.5, the arm
+    block weighted 1.5, K 1000, 128 posture words with 0.15 of each frame's vote) with the paper's
+    m = 2 (m = 8 classifies trimmed clips better: 0.92 against 0.90 on MSR Action3D, at the same
+    online cost, but gave synthetic streams no clear gain); the paper's are ``PAPER_PARAMS`` (unit
+    norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3, whole clips, no
+    posture words).
+
+    Posture words (``posture_words``, ``posture_weight``): a second codebook over
+    :func:`~.descriptor.posture` alone; each frame votes for its m nearest main words and its m
+    nearest posture words, whose bins follow the main ones in every histogram and word table. The
+    detector's SVMs read both; the trimmed-clip recognition head the main words only. A weight of
+    0.15 kept the synthetic bowing gain of 0.3 (tpr 0.83 against 0.71 without) and cost real MSR
+    Action3D arm gestures less (high arm wave 0.84 and hand clap 0.87 over three seeds, against 0.79
+    and 0.82 with 0.3 and 0.85 and 0.90 without); the shipped synthetic model uses 0.3 (fewer false
+    alarms on synthetic streams: 1.7 against 2.0 a minute)."""
+
+    def __init__(self, variant: str = "neutral", alpha: float = 3.0, beta: float = 1.5, gamma: float = 1.0,
+                 codebook_size: int = 1000, neighbours: int = 2, weight_factor: float = 3.0,
+                 normalisation: str = "rms", use_angles: bool = False, scale: str = "torso",
+                 use_3d: bool = False, negative_wait: int | None = None, svm_c: float = 1.0,
+                 mirror: bool = True, joint_set: str = "coco17", labels: Sequence[str] | None = None,
+                 neutral_label: str = "neutral", threshold_streams: int = 2, random_state: int | None = 0,
+                 max_codebook_samples: int = 60_000, block_clip: float | None = None,
+                 max_threshold_frames: int = 40_000, recognition_head: str = "sqrt",
+                 detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
+                 max_false_rate: float = 0.02, arm_weight: float = 1.5, cross_fit_folds: int = 2,
+                 tuning_repeats: int = 6, part_histograms: int = 3, posture_words: int = 128,
+                 posture_weight: float = 0.15):
+        self.variant = variant
+        self.alpha = alpha
+        self.beta = beta
+        self.gamma = gamma
+        self.codebook_size = codebook_size
+        self.neighbours = neighbours
+        self.weight_factor = weight_factor
+        self.normalisation = normalisation
+        self.use_angles = use_angles
+        self.scale = scale
+        self.use_3d = use_3d
+        self.negative_wait = negative_wait
+        self.svm_c = svm_c
+        self.mirror = mirror
+        self.joint_set = joint_set
+        self.labels = labels
+        self.neutral_label = neutral_label
+        self.threshold_streams = threshold_streams
+        self.random_state = random_state
+        self.max_codebook_samples = max_codebook_samples
+        self.block_clip = block_clip
+        self.max_threshold_frames = max_threshold_frames
+        self.recognition_head = recognition_head
+        self.detector_tuning = detector_tuning
+        self.max_tuning_frames = max_tuning_frames
+        self.max_false_rate = max_false_rate
+        self.arm_weight = arm_weight
+        self.cross_fit_folds = cross_fit_folds
+        self.tuning_repeats = tuning_repeats
+        self.part_histograms = part_histograms
+        self.posture_words = posture_words
+        self.posture_weight = posture_weight
+
+    # -- validation ------------------------------------------------------------------------
+    def _check_params(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
+        for name in ("alpha", "beta", "gamma", "weight_factor", "svm_c", "arm_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a non-negative number, got {v!r}")
+        if int(self.codebook_size) < 2:
+            raise ValueError(f"codebook_size must be >= 2, got {self.codebook_size!r}")
+        if int(self.neighbours) < 1:
+            raise ValueError(f"neighbours must be >= 1, got {self.neighbours!r}")
+        if not (isinstance(self.cross_fit_folds, (int, np.integer)) and self.cross_fit_folds >= 2):
+            raise ValueError(f"cross_fit_folds must be an integer >= 2, got {self.cross_fit_folds!r}")
+        if not (isinstance(self.tuning_repeats, (int, np.integer)) and self.tuning_repeats >= 1):
+            raise ValueError(f"tuning_repeats must be an integer >= 1, got {self.tuning_repeats!r}")
+        if not (isinstance(self.part_histograms, (int, np.integer)) and self.part_histograms >= 0):
+            raise ValueError(f"part_histograms must be an integer >= 0, got {self.part_histograms!r}")
+        if not (isinstance(self.posture_words, (int, np.integer)) and self.posture_words >= 0):
+            raise ValueError(f"posture_words must be an integer >= 0, got {self.posture_words!r}")
+        if not (isinstance(self.posture_weight, (int, float)) and 0.0 <= self.posture_weight < 1.0):
+            raise ValueError(f"posture_weight must be within [0, 1), got {self.posture_weight!r}")
+        if self.recognition_head not in ("sqrt", "linear"):
+            raise ValueError(f"recognition_head must be 'sqrt' or 'linear', got {self.recognition_head!r}")
+        if self.detector_tuning not in DETECTOR_TUNINGS:
+            raise ValueError(f"detector_tuning must be one of {', '.join(DETECTOR_TUNINGS)}, "
+                             f"got {self.detector_tuning!r}")
+        if not (isinstance(self.max_false_rate, (int, float)) and 0.0 <= self.max_false_rate < 1.0):
+            raise ValueError(f"max_false_rate must be within [0, 1), got {self.max_false_rate!r}")
+        if self.normalisation not in ("rms", "paper"):
+            raise ValueError(f"normalisation must be 'rms' or 'paper', got {self.normalisation!r}")
+        get_joint_set(self.joint_set)
+
+    def _config(self) -> DescriptorConfig:
+        return DescriptorConfig(joint_set=self.joint_set, scale=self.scale, use_3d=bool(self.use_3d),
+                                angles=bool(self.use_angles))
+
+    def _check_x(self, X) -> list[np.ndarray]:
+        if isinstance(X, np.ndarray) and X.ndim == 3:
+            X = [X]
+        out = []
+        js = get_joint_set(self.joint_set)
+        for i, x in enumerate(X):
+            x = np.asarray(x, dtype=np.float32)
+            if x.ndim != 3 or x.shape[1] != js.size or x.shape[2] not in (3, 4):
+                raise ValueError(f"example {i}: expected a ({'{T}'}, {js.size}, 3|4) pose array of joint set "
+                                 f"{js.name!r}, got shape {x.shape}")
+            out.append(x)
+        return out
+
+    # -- descriptors -----------------------------------------------------------------------
+    def _raw(self, x: np.ndarray):
+        return raw_descriptors(x, self.descriptor_config_)
+
+    def _weigh(self, raw: np.ndarray) -> np.ndarray:
+        if not self.block_clip:
+            key = (self.dim_, self.alpha, self.beta, self.gamma, self.normalisation, self.use_angles,
+                   self.arm_weight, tuple(np.asarray(self.rms_).tolist()))
+            cache = self.__dict__.get("_wcache")
+            if cache is None or cache[0] != key:
+                cols, w = weight_vector(self.dim_, self.alpha, self.beta, self.gamma, self.normalisation,
+                                        self.rms_, self.use_angles, self.arm_weight)
+                cache = self.__dict__["_wcache"] = (key, cols, w)
+            out = raw[:, cache[1]] * cache[2]
+            if self.normalisation == "paper":
+                nrm = np.sqrt((out * out).sum(axis=1, keepdims=True))
+                out = out / np.where(nrm > 1e-12, nrm, 1.0)
+            return out.astype(np.float32)
+        return weigh(raw, self.dim_, self.alpha, self.beta, self.gamma, self.normalisation, self.rms_,
+                     self.use_angles, self.block_clip, self.arm_weight)
+
+    def _assign(self, x: np.ndarray):
+        raw, valid = self._raw(x)
+        idx, w = self._soft_assign(self._weigh(raw))
+        w = w * valid[:, None]
+        return idx, w, valid
+
+    def _soft_assign(self, d: np.ndarray):
+        """Word indices and weights of weighted descriptors ``d``: the m nearest words of the main
+        codebook and, with a posture codebook, the m nearest of its words (indices after the main
+        ones), weighted ``1 - posture_weight`` and ``posture_weight``."""
+        m = int(self.neighbours)
+        idx, w = self.codebook_.assign(d, m)
+        pc = getattr(self, "posture_codebook_", None)
+        if pc is None:
+            return idx, w
+        pi, pw = pc.assign(posture(d, self.dim_), m)
+        share = np.float32(self.posture_weight)
+        return (np.concatenate([idx, pi + self.codebook_.size], axis=1),
+                np.concatenate([w * (np.float32(1.0) - share), pw * share], axis=1))
+
+    @property
+    def n_words_(self) -> int:
+        """Histogram bins: the main codebook's words, then the posture codebook's."""
+        pc = getattr(self, "posture_codebook_", None)
+        return self.codebook_.size + (pc.size if pc is not None else 0)
+
+    # -- fitting ---------------------------------------------------------------------------
+    def fit(self, X, y, progress: Callable[[float, str], None] | None = None,
+            cancelled: Callable[[], bool] | None = None):
+        """Fit on pose arrays ``X`` and labels ``y``. ``progress(fraction, stage)``; ``cancelled()``
+        returning true raises :class:`Cancelled`. Returns self."""
+        from threadpoolctl import threadpool_limits
+
+        # small problems: one BLAS thread (threads only fight each other on a busy machine)
+        frames = sum(len(x) for x in X) if isinstance(X, (list, tuple)) else 0
+        with threadpool_limits(limits=1 if frames < 200_000 else None):
+            return self._fit(X, y, progress, cancelled)
+
+    def _fit(self, X, y, progress, cancelled):
+        from sklearn.linear_model import LogisticRegression
+
+        self._check_params()
+        say = progress or (lambda f, msg="": None)
+        X = self._check_x(X)
+        y = np.asarray([str(v) for v in y])
+        if len(X) == 0:
+            raise ValueError("empty training set: no labelled examples")
+        if len(X) != len(y):
+            raise ValueError(f"{len(X)} examples but {len(y)} labels")
+        rng = np.random.default_rng(self.random_state)
+        self.descriptor_config_ = self._config()
+
+        present = sorted(set(y.tolist()))
+        if self.labels is not None:
+            targets = [str(l) for l in self.labels if str(l) != self.neutral_label]
+            missing = [l for l in targets if l not in present]
+            if missing:
+                raise ValueError(f"label(s) with no training examples: {', '.join(missing)} "
+                                 f"(present: {', '.join(present)})")
+        else:
+            targets = [l for l in present if l != self.neutral_label and not is_negative_label(l)]
+        if not targets:
+            raise ValueError("no gesture label to learn (only neutral examples)")
+        negatives = [l for l in present if l not in targets]
+        classes = list(targets)
+        if self.variant == "neutral" and negatives:
+            classes.append(self.neutral_label)
+        cls_of = {l: classes.index(l) for l in targets}
+        if self.variant == "neutral":
+            for l in negatives:
+                cls_of[l] = classes.index(self.neutral_label)
+        yi = np.array([cls_of.get(l, -1) for l in y])  # -1: negative for every class
+        if len(classes) < 2 and not (yi < 0).any():
+            raise ValueError("need at least two labels (or negative examples) to train a detector")
+
+        # 1. descriptors (+ mirror)
+        say(0.02, "descriptors")
+        raws, owner, skipped = [], [], []
+        for i, x in enumerate(X):
+            r, v = raw_descriptors(x, self.descriptor_config_)
+            if not v.any():
+                skipped.append(i)
+                continue
+            raws.append((r, v))
+            owner.append(i)
+            if self.mirror:
+                raws.append(raw_descriptors(mirror_poses(x, self.joint_set), self.descriptor_config_))
+                owner.append(i)
+            _check_callbacks(cancelled)
+        if not raws:
+            raise ValueError("no training example shows a body: every joint of every frame is missing "
+                             "(or too few joints to measure the body's scale)")
+        if skipped:
+            import logging
+            logging.getLogger(__name__).warning(
+                "skipped %d of %d training examples that show no measurable body (e.g. example %d, %s)",
+                len(skipped), len(X), skipped[0], y[skipped[0]])
+        for l in classes:
+            if not any(yi[o] == classes.index(l) for o in owner):
+                raise ValueError(f"label {l!r}: none of its examples shows a body")
+        owner = np.array(owner)
+        self.dim_ = 3 if (self.use_3d and X[0].shape[2] == 4) else 2
+        self.rms_ = block_rms([r[v] for r, v in raws], self.dim_)
+        descs = [self._weigh(r) for r, _ in raws]
+
+        # 2. codebook
+        say(0.15, "codebook")
+        allv = np.concatenate([d[v] for d, (_, v) in zip(descs, raws)])
+        self.codebook_ = Codebook(int(self.codebook_size), self.random_state,
+                                  max_fit_samples=int(self.max_codebook_samples)).fit(allv)
+        # posture words: a second, small codebook of the body's shape alone (see descriptor.posture),
+        # so that a held bow, which the main words barely tell from standing, has words of its own
+        # without taking the main codebook's resolution from the arms (one codebook over both blocks
+        # cost drinking 0.06 of tpr on validation streams)
+        self.posture_codebook_ = None
+        if int(self.posture_words):
+            self.posture_codebook_ = Codebook(int(self.posture_words), self.random_state,
+                                              max_fit_samples=int(self.max_codebook_samples)).fit(posture(allv, self.dim_))
+        _check_callbacks(cancelled)
+        say(0.45, "histograms")
+        assigns = []
+        for d, (_, v) in zip(descs, raws):
+            idx, w = self._soft_assign(d)
+            assigns.append((idx, w * v[:, None], v))
+        K = self.n_words_
+        H = np.stack([histogram(i, w, K, v) for i, w, v in assigns])
+        ya = yi[owner]
+        row_example = np.arange(len(assigns))  # the example each histogram row comes from (-1: mixed)
+        if int(self.part_histograms):
+            parts, part_of = part_histograms(assigns, int(self.part_histograms), K, rng)
+            if len(parts):
+                H = np.vstack([H, parts])
+                ya = np.concatenate([ya, ya[part_of]])
+                row_example = np.concatenate([row_example, part_of])
+        # generated: mixing histograms (end of one example + start of another) as negatives
+        if self.variant == "generated":
+            mix = []
+            n = len(assigns)
+            for _ in range(n):
+                a, b = rng.integers(n, size=2)
+                if ya[a] == ya[b]:
+                    continue
+                ia, wa, va = assigns[a]
+                ib, wb, vb = assigns[b]
+                ha, hb = len(ia) // 2, len(ib) // 2
+                mi = np.concatenate([ia[ha:], ib[:hb]])
+                mw = np.concatenate([wa[ha:], wb[:hb]])
+                mv = np.concatenate([va[ha:], vb[:hb]])
+                if mv.any():
+                    mix.append(histogram(mi, mw, K, mv))
+            if mix:
+                H = np.vstack([H, np.stack(mix)])
+                ya = np.concatenate([ya, np.full(len(mix), -1)])
+                row_example = np.concatenate([row_example, np.full(len(mix), -1)])
+        # rows: the examples' own histograms, then their stretches, then the mixes (of no example)
+        mixed = row_example < 0
+        stretch = (np.arange(len(H)) >= len(assigns)) & ~mixed
+        whole = ~stretch
+        nrm = np.median(np.linalg.norm(H, axis=1))
+        self.hist_scale_ = float(1.0 / nrm) if nrm > 0 else 1.0
+        Hs = H * self.hist_scale_
+
+        say(0.6, "classifiers")
+        self.classes_ = np.array(classes)
+        self.W_, self.b_ = self._fit_svms(Hs, ya, len(classes))
+        _check_callbacks(cancelled)
+        # trimmed-clip recognition head: the same one-vs-all SVMs on square-rooted (Hellinger)
+        # histograms, which classify whole clips better (+3 points on MSR Action3D); the detector
+        # keeps the linear per-word weights above
+        if self.recognition_head == "sqrt":
+            # the main words only: posture words are for telling a held bow from standing still in a
+            # stream; on whole trimmed clips they only add noise (MSR Action3D cross-subject 0.887
+            # with them, 0.902 without, three seeds)
+            R = np.sqrt(H[whole][:, :self.codebook_.size])
+            nr = np.median(np.linalg.norm(R, axis=1))
+            self.rec_scale_ = float(1.0 / nr) if nr > 0 else 1.0
+            Wr, br = self._fit_svms(R * self.rec_scale_, ya[whole], len(classes), scale=1.0)
+            self.Wr_ = np.zeros((len(classes), K))
+            self.Wr_[:, :R.shape[1]] = Wr * self.rec_scale_
+            self.br_ = br
+        else:
+            self.rec_scale_ = 0.0
+            self.Wr_, self.br_ = self.W_.astype(np.float64), self.b_.copy()
+        _check_callbacks(cancelled)
+
+        # probability model
+        lr_classes = list(classes) + ([OTHER] if (ya < 0).any() else [])
+        ylr = np.where(ya >= 0, ya, len(classes))
+        coef = np.zeros((len(lr_classes), K))
+        icpt = np.zeros(len(lr_classes))
+        present_lr = np.unique(ylr)
+        if len(present_lr) >= 2:
+            lr = LogisticRegression(C=1.0, max_iter=2000)
+            # the probability model fits in seconds on a few thousand histograms per class; a
+            # million-descriptor training set would spend most of its time budget here otherwise
+            keep = _per_class_subset(ylr, PROBABILITY_EXAMPLES_PER_CLASS, rng)
+            lr.fit(Hs[keep], ylr[keep])
+            if len(lr.classes_) == 2:
+                coef[lr.classes_[1]], icpt[lr.classes_[1]] = lr.coef_[0], lr.intercept_[0]
+            else:
+                coef[lr.classes_] = lr.coef_
+                icpt[lr.classes_] = lr.intercept_
+        self.lr_classes_ = np.array(lr_classes)
+        self.V_ = (coef * self.hist_scale_).astype(np.float32)
+        self.c_ = icpt
+        _check_callbacks(cancelled)
+
+        # thresholds learned on streams of held-out scores
+        say(0.75, "thresholds")
+        self.negative_wait_ = int(DEFAULT_WAIT[self.variant] if self.negative_wait is None else self.negative_wait)
+        self.neutral_index_ = classes.index(self.neutral_label) if self.neutral_label in classes else -1
+        self.thresholds_, shift, self.extend_, self.untuned_classes_ = self._learn_thresholds(
+            assigns, owner, yi, Hs[~mixed], ya[~mixed], row_example[~mixed], rng, cancelled)
+        self.b_ = self.b_ + shift
+        self.frame_shift_ = shift
+        if self.recognition_head == "linear":  # the linear head is the detector's mean frame score
+            self.br_ = self.b_.copy()
+        self._prepare()
+        self.training_summary_ = {
+            "examples": int(len(X)), "frames": int(sum(len(x) for x in X)),
+            "per_label": {l: int((y == l).sum()) for l in present},
+            "descriptors": int(len(allv)), "codebook_size": int(self.codebook_.size),
+            "posture_words": int(K - self.codebook_.size),
+            "skipped_examples": int(len(skipped)),
+            "part_histograms": int(stretch.sum()),
+            "untuned_classes": list(self.untuned_classes_),
+            "frame_shift": [round(float(v), 6) for v in self.frame_shift_],
+            "extend": np.round(self.extend_, 3).tolist(),
+        }
+        say(1.0, "done")
+        return self
+
+    def _fit_svms(self, Hs: np.ndarray, ya: np.ndarray, n_classes: int, scale: float | None = None):
+        from sklearn.svm import LinearSVC
+
+        K = Hs.shape[1]
+        W = np.zeros((n_classes, K))
+        b = np.zeros(n_classes)
+        for c in range(n_classes):
+            t = (ya == c).astype(int)
+            if t.all() or not t.any():  # degenerate (a cross-fit fold without this class)
+                b[c] = 1.0 if t.all() else -1.0
+                continue
+            svm = LinearSVC(C=float(self.svm_c), class_weight="balanced", max_iter=5000,
+                            random_state=0)
+            svm.fit(Hs, t)
+            W[c], b[c] = svm.coef_[0], svm.intercept_[0]
+        return (W * (self.hist_scale_ if scale is None else scale)).astype(np.float32), b
+
+    def _learn_thresholds(self, assigns, owner, yi, Hs, ya, row_example, rng, cancelled):
+        """The detector's tuning on streams of cross-fit (held-out) frame scores: per class the
+        threshold, the frame-score shift and the widening (lead, tail), each the mean over
+        ``tuning_repeats`` random draws of the streams. Returns (thresholds, shift, widening,
+        untuned classes).
+
+        Why repeats: the tuning sees a random share of the training streams (``max_tuning_frames``),
+        and which share it sees moved a gesture's tpr on validation streams by up to 0.11 for the
+        same codebook. Over five seeds on validation streams, six draws against two: bowing tpr
+        0.601 -> 0.619, drinking 0.680 -> 0.702, the others within 0.005, false alarms per minute
+        2.57 -> 1.95; a draw costs well under a second now that its loops are compiled."""
+        n_classes = len(self.classes_)
+        n_ex = int(owner.max()) + 1
+        # k-fold cross-fit over original examples (a mirror goes with its original), per class
+        k_folds = int(self.cross_fit_folds)
+        folds = np.zeros(n_ex, dtype=int)
+        for c in np.unique(yi):
+            members = np.flatnonzero(yi == c)
+            rng.shuffle(members)
+            folds[members] = np.arange(len(members)) % k_folds
+        scored = [None] * len(assigns)
+        for f in range(k_folds):
+            train = folds[owner] != f
+            rows = train[row_example]
+            if len(np.unique(ya[rows])) < 2:
+                W, b = self.W_, self.b_
+            else:
+                W, b = self._fit_svms(Hs[rows], ya[rows], n_classes)
+            for k in np.flatnonzero(~train):
+                idx, w, v = assigns[k]
+                scored[k] = _assigned_scores(idx, w, W, b) * v[:, None]
+        originals = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])  # first copy of each example
+        total = sum(len(scored[k]) for k in originals)
+        cap = int(self.max_threshold_frames)
+        untuned: set[int] = set()
+        fallback: dict[int, float] = {}
+        runs = []
+        for _ in range(int(self.tuning_repeats)):
+            streams = []
+            for _ in range(max(1, int(self.threshold_streams))):
+                order = rng.permutation(originals)
+                if cap and total > cap:  # a random subset of about cap frames
+                    lens = np.array([len(scored[k]) for k in order])
+                    order = order[:max(1, int(np.searchsorted(np.cumsum(lens), cap)))]
+                s = np.concatenate([scored[k] for k in order])
+                truth = np.concatenate([np.full(len(scored[k]), yi[owner[k]]) for k in order])
+                seg = np.concatenate([np.full(len(scored[k]), j) for j, k in enumerate(order)])
+                streams.append((s, truth, seg))
+                _check_callbacks(cancelled)
+            thresholds = learn_thresholds(streams, n_classes, float(self.weight_factor))
+            for c in np.flatnonzero(~np.isfinite(thresholds)):
+                # a class whose held-out scores never turn positive on its own frames (a handful of
+                # examples): the median best segment score of its training examples under the fitted
+                # SVMs, so that the model stays usable and says so in its summary
+                if c not in fallback:
+                    sums = [kadane(_assigned_scores(idx, w, self.W_, self.b_)[v, c])[0]
+                            for k, (idx, w, v) in enumerate(assigns) if yi[owner[k]] == c]
+                    sums = [x for x in sums if x > 0]
+                    fallback[c] = float(np.median(sums)) if sums else 1e12
+                thresholds[c] = fallback[c]
+                untuned.add(int(c))
+            shift, extend = np.zeros(n_classes), np.zeros((n_classes, 2))
+            if self.detector_tuning == "segments":
+                # a bounded share of the threshold streams: the tuning runs ~100 settings times 13
+                # widenings over every frame it sees (all frames: +1.6 s a fit of 10^5 descriptors)
+                shift, thresholds, extend = tune_detector(
+                    _first_frames(streams, int(self.max_tuning_frames)), thresholds, float(self.weight_factor),
+                    self.negative_wait_, self.neutral_index_, max_false_rate=float(self.max_false_rate),
+                    cancelled=cancelled)
+            runs.append((thresholds, shift, extend))
+        mean = [np.mean([r[i] for r in runs], axis=0) for i in range(3)]
+        return mean[0], mean[1], mean[2], [str(self.classes_[c]) for c in sorted(untuned)]
+
+    def with_joint_set(self, joint_set: str) -> "BagOfGesturelets":
+        """The same fitted model reading poses of another joint set (everything after the mapping
+        to canonical joints is shared); ``"canonical"`` takes canonical poses."""
+        import copy
+
+        from gesturelets.skeletons.joints import get_joint_set
+        get_joint_set(joint_set)
+        other = copy.copy(self)
+        other.joint_set = joint_set
+        if hasattr(self, "descriptor_config_"):
+            other.descriptor_config_ = DescriptorConfig(joint_set=joint_set, scale=self.scale,
+                                                        use_3d=bool(self.use_3d), angles=bool(self.use_angles))
+        return other
+
+    # -- scoring ---------------------------------------------------------------------------
+    def _prepare(self):
+        """Combined per-word table (K, C + L) of class weights and probability-model weights."""
+        self.word_table_ = np.ascontiguousarray(np.concatenate([self.W_.T, self.V_.T], axis=1), dtype=np.float32)
+
+    def _check_fitted(self):
+        if not hasattr(self, "W_"):
+            from sklearn.exceptions import NotFittedError
+            raise NotFittedError("this BagOfGesturelets is not fitted yet; call fit first")
+
+    def frame_scores(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-frame class scores ``(T, C)``, probability-model terms ``(T, L)`` and validity ``(T,)``
+        (invalid frames score 0)."""
+        self._check_fitted()
+        x = self._check_x([poses])[0]
+        idx, w, valid = self._assign(x)
+        both = (w[:, :, None] * self.word_table_[idx]).sum(axis=1)
+        C = len(self.classes_)
+        s = (both[:, :C] + self.b_) * valid[:, None]
+        return s, both[:, C:], valid
+
+    def histograms(self, X) -> np.ndarray:
+        self._check_fitted()
+        out = []
+        for x in self._check_x(X):
+            idx, w, valid = self._assign(x)
+            out.append(histogram(idx, w, self.n_words_, valid))
+        return np.stack(out) * self.hist_scale_ if out else np.zeros((0, self.n_words_))
+
+    def decision_function(self, X) -> np.ndarray:
+        """Trimmed-clip decisions ``(n, C)``: the recognition head on each sequence's histogram
+        (``recognition_head="linear"``: the detector's SVMs, i.e. the mean per-frame score)."""
+        H = self.histograms(X) / self.hist_scale_
+        if self.recognition_head == "sqrt" and getattr(self, "rec_scale_", 0.0) > 0:
+            H = np.sqrt(H)
+        return H @ self.Wr_.T + self.br_
+
+    def frame_decision(self, X) -> np.ndarray:
+        """The detector's SVM decisions on whole sequences (= mean per-frame score), ``(n, C)``."""
+        H = self.histograms(X)
+        return H @ (self.W_.T.astype(np.float64) / self.hist_scale_) + self.b_
+
+    def predict(self, X) -> np.ndarray:
+        self._check_fitted()
+        return self.classes_[np.argmax(self.decision_function(X), axis=1)]
+
+    def map_labels(self, y) -> np.ndarray:
+        """Truth labels as the model's classes: a label it does not know becomes its neutral class
+        where it has one, else None."""
+        known = set(map(str, self.classes_))
+        neutral = str(self.classes_[self.neutral_index_]) if self.neutral_index_ >= 0 else None
+        return np.array([str(l) if str(l) in known else neutral for l in y], dtype=object)
+
+    def score(self, X, y, sample_weight=None) -> float:
+        """Accuracy over the examples whose label the model can name (see :meth:`map_labels`)."""
+        self._check_fitted()
+        X = list(X) if not (isinstance(X, np.ndarray) and X.ndim == 3) else [X]
+        t = self.map_labels(y)
+        keep = [i for i, v in enumerate(t) if v is not None]
+        if not keep:
+            return 0.0
+        pred = self.predict([X[i] for i in keep])
+        w = None if sample_weight is None else np.asarray(sample_weight)[keep]
+        return float(np.average(pred.astype(str) == t[keep].astype(str), weights=w))
+
+    def predict_proba(self, X) -> np.ndarray:
+        """Probabilities over ``lr_classes_`` (the classes, plus ``_other`` where negatives exist)."""
+        H = self.histograms(X)
+        z = H @ (self.V_.T.astype(np.float64) / self.hist_scale_) + self.c_
+        z -= z.max(axis=1, keepdims=True)
+        e = np.exp(z)
+        return e / e.sum(axis=1, keepdims=True)
+
+    def detect(self, poses: np.ndarray, track: int = 0, start_frame: int = 0) -> list:
+        """Offline detections on one track (the online state machine over batch scores)."""
+        from gesturelets.recognition.online import DetectionCore, Detection
+
+        s, u, valid = self.frame_scores(poses)
+        core = DetectionCore.from_estimator(self, capacity=1)
+        slot = np.array([0])
+        events = []
+        frames = np.flatnonzero(valid)
+        last = start_frame + len(poses) - 1
+        for k, t in enumerate(frames):
+            # the online detector sees frame t's descriptor when frame t + 2 arrives
+            emitted = min(start_frame + t + 2, last)
+            events += core.step(slot, np.array([start_frame + t]), s[t:t + 1], u[t:t + 1], emitted)
+        events += core.finish(0, last)
+        return [Detection(track=track, label=str(self.classes_[c]), start=a, end=b, emitted=e, score=sc,
+                          probability=p) for (_, c, a, b, e, sc, p) in events]
+
+
+def _assigned_scores(idx: np.ndarray, w: np.ndarray, W: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-frame class scores ``(T, C)`` of soft assignments (word indices and weights ``(T, m)``)
+    under one-vs-all weights ``W`` ``(C, K)`` and biases ``b``."""
+    return np.einsum("tm,tmc->tc", w, W.T[idx]) + b
+
+
+PROBABILITY_EXAMPLES_PER_CLASS = 600
+# at most this many part_histograms rows: the default model's training set (2 000 examples with
+# their mirrors) gets 3 a piece; a 10^6-descriptor one would get ~130 000 dense rows and take the
+# SVMs past the training-time budget
+MAX_PART_ROWS = 12_000
+
+
+def part_histograms(assigns, per_example: int, size: int, rng, fractions=None, max_rows: int | None = None):
+    """Histograms of random stretches of each example: ``per_example`` stretches of each, of a
+    length drawn from ``fractions`` (default :data:`PART_FRACTIONS`) of the example's, anywhere in
+    it; at most ``max_rows`` (default :data:`MAX_PART_ROWS`) in all, one stretch each of as many
+    examples drawn at random, when there are more. Returns the histograms ``(n, size)`` and the
+    example each comes from ``(n,)``.
+
+    Why: the online detector scores a gesture frame by frame while it unfolds, but a histogram of a
+    whole example only teaches the SVM which words a whole gesture holds; a word that marks only part
+    of it (a bow's way down) gets little weight. Stretches of a fraction of a clip as extra training
+    rows of its class lift the frame scores over the gesture's parts."""
+    lo, hi = PART_FRACTIONS if fractions is None else fractions
+    cap = MAX_PART_ROWS if max_rows is None else int(max_rows)
+    if per_example * len(assigns) <= cap:
+        draws = np.repeat(np.arange(len(assigns)), per_example)
+    else:  # a large training set: its SVM rows (dense K-wide histograms) would outgrow the budget
+        draws = np.sort(rng.choice(len(assigns), size=cap, replace=cap > len(assigns)))
+    rows, of = [], []
+    for k in draws.tolist():
+        idx, w, valid = assigns[k]
+        n_frames = len(idx)
+        n = int(round(rng.uniform(lo, hi) * n_frames))
+        if n < 2 or n >= n_frames:
+            continue
+        a = int(rng.integers(0, n_frames - n + 1))
+        if valid[a:a + n].any():
+            rows.append(histogram(idx[a:a + n], w[a:a + n], size, valid[a:a + n]))
+            of.append(k)
+    if not rows:
+        return np.zeros((0, size)), np.zeros(0, dtype=np.int64)
+    return np.stack(rows), np.array(of, dtype=np.int64)
+
+
+def _per_class_subset(y: np.ndarray, per_class: int, rng) -> np.ndarray:
+    """Indices of at most ``per_class`` random examples of each label (all of a smaller class), sorted."""
+    keep = []
+    for c in np.unique(y):
+        members = np.flatnonzero(y == c)
+        keep.append(members if len(members) <= per_class else rng.choice(members, per_class, replace=False))
+    return np.sort(np.concatenate(keep))
+
+
+def learn_thresholds(streams, n_classes: int, weight_factor: float, n_candidates: int = 48) -> np.ndarray:
+    """Per-class thresholds on the running max-subarray sum minimising
+    ``weight_factor · missed segments + false alarms (+ ½ per repeated alarm in one segment)``.
+
+    ``streams``: list of (scores (T, C), truth class per frame (T,), segment id per frame (T,))."""
+    from gesturelets.recognition.tuning_kernels import running_sums, threshold_costs
+
+    streams = [(np.ascontiguousarray(s, dtype=np.float64), np.ascontiguousarray(truth, dtype=np.int64),
+                np.ascontiguousarray(seg, dtype=np.int64)) for s, truth, seg in streams]
+    # candidates: quantiles of the running sum over positive frames
+    runs = [running_sums(s) for s, _, _ in streams]
+    cand = np.zeros((n_classes, n_candidates))
+    for c in range(n_classes):
+        pos = np.concatenate([rs[truth == c, c] for rs, (_, truth, _) in zip(runs, streams)])
+        pos = pos[pos > 0]
+        if len(pos) == 0:
+            cand[c] = np.inf
+            continue
+        q = np.quantile(pos, np.linspace(0.02, 1.0, n_candidates))
+        cand[c] = np.maximum(q, 1e-6)
+    cost = np.zeros((n_classes, n_candidates))
+    for s, truth, seg in streams:
+        cost += threshold_costs(s, truth, seg, cand, float(weight_factor))
+    out = np.zeros(n_classes)
+    for c in range(n_classes):
+        best = np.flatnonzero(cost[c] == cost[c].min())
+        out[c] = cand[c, best[len(best) // 2]]
+    return out
+
+
+def _first_frames(streams, cap: int):
+    """The leading ``cap`` frames of a list of ``(scores, truth, segment)`` streams (all if cap <= 0)."""
+    if cap <= 0:
+        return streams
+    out = []
+    for s, truth, seg in streams:
+        if cap <= 0:
+            break
+        out.append((s[:cap], truth[:cap], seg[:cap]))
+        cap -= len(out[-1][0])
+    return out
+
+
+# a stretch of part_histograms is this fraction of its example's length (uniform): see part_histograms
+PART_FRACTIONS = (0.1, 0.3)
+SHIFT_STEPS = (0.0, 0.15, 0.3, 0.5, 0.75)
+THRESHOLD_STEPS = (0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
+# an event widened backwards / forwards by these fractions of its length (see online.widen)
+LEAD_STEPS = (0.0, 0.2, 0.4, 0.6)
+TAIL_STEPS = (0.0, 0.2, 0.4)
+
+
+def _run_settings(streams, shift, theta, wait: int, neutral_index: int, cancelled=None):
+    """Run the detector's state machine (:class:`~.online.DetectionCore`, compiled for many settings
+    in :func:`~.tuning_kernels.settings_events`) over ``streams`` for ``n`` settings at once: frame
+    scores ``(s + shift[k]) / theta[k]`` against a threshold of 1, which fires exactly where
+    ``s + shift[k]`` crosses ``theta[k]``. Returns per stream its truth and the events
+    ``(setting, class, start, end)`` as an int array, unwidened."""
+    from gesturelets.recognition.tuning_kernels import settings_events
+
+    shift = np.ascontiguousarray(shift, dtype=np.float64)
+    theta = np.ascontiguousarray(theta, dtype=np.float64)
+    out = []
+    for s, truth, _ in streams:
+        _check_callbacks(cancelled)
+        ev = settings_events(np.ascontiguousarray(s, dtype=np.float64), shift, theta, int(wait), int(neutral_index))
+        out.append((truth, ev))
+    return out
+
+
+def _cover(runs, n: int, C: int, lead=None, tail=None):
+    """Frames detected inside / outside each class's segments ``(n, C)`` each, for the events of
+    :func:`_run_settings` widened by ``lead`` / ``tail`` ``(n, C)`` fractions, and the class's
+    positive / negative frame counts ``(C,)``.
+
+    A (setting, class)'s coverage is the union of its events: they are merged into disjoint runs
+    and each run's frames of the class are read off a prefix count of the truth, so the cost grows
+    with the number of events, not with settings × classes × frames (a dense coverage array per
+    stream made this the tuning's largest cost)."""
+    from gesturelets.recognition.online import widen
+
+    tp = np.zeros((n, C))
+    fp = np.zeros((n, C))
+    pos = np.zeros(C)
+    neg = np.zeros(C)
+    for truth, ev in runs:
+        T = len(truth)
+        onehot = truth[None, :] == np.arange(C)[:, None]  # (C, T)
+        in_class = onehot.sum(axis=1)
+        pos += in_class
+        neg += T - in_class
+        if not len(ev):
+            continue
+        k, c, a, b = ev.T
+        if lead is not None:
+            a, b = widen(a, b, lead[k, c], tail[k, c])
+        a, b = np.clip(a, 0, T), np.clip(b, 0, T)
+        keep = b > a
+        k, c, a, b = k[keep], c[keep], a[keep], b[keep]
+        if not len(k):
+            continue
+        # each (setting, class) in its own stretch of one number line, so that one sort and one
+        # running maximum merge every group's intervals at once
+        off = (k * C + c) * (T + 1)
+        order = np.lexsort((a, off))
+        a, b, off = a[order] + off[order], b[order] + off[order], off[order]
+        reach = np.maximum.accumulate(b)
+        first = np.r_[True, a[1:] > reach[:-1]]
+        starts = np.flatnonzero(first)
+        lo = a[starts] - off[starts]
+        hi = reach[np.r_[starts[1:] - 1, len(a) - 1]] - off[starts]
+        g = off[starts] // (T + 1)
+        kk, cc = g // C, g % C
+        prefix = np.concatenate([np.zeros((C, 1), dtype=np.int64), np.cumsum(onehot, axis=1)], axis=1)
+        inside = prefix[cc, hi] - prefix[cc, lo]
+        np.add.at(tp, (kk, cc), inside)
+        np.add.at(fp, (kk, cc), (hi - lo) - inside)
+    return tp, fp, pos, neg
+
+
+def _coverage(streams, shift, theta, wait: int, neutral_index: int, cancelled=None, lead=None, tail=None):
+    """:func:`_cover` of :func:`_run_settings`: the detector's frame coverage per setting and class."""
+    n, C = shift.shape
+    return _cover(_run_settings(streams, shift, theta, wait, neutral_index, cancelled), n, C, lead, tail)
+
+
+def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_index: int = -1,
+                  shift_steps=SHIFT_STEPS, threshold_steps=THRESHOLD_STEPS, max_false_rate: float = 0.02,
+                  lead_steps=LEAD_STEPS, tail_steps=TAIL_STEPS, cancelled=None):
+    """Per-class frame-score shift, threshold and event widening chosen on whole segments.
+
+    The event thresholds of :func:`learn_thresholds` count hits and false alarms, but a hit that
+    covers a fifth of the gesture counts as much as one that covers all of it; and the SVM bias puts
+    the frame score near zero at the gesture's edges, so the maximum subarray (and so the event) is
+    the gesture's middle. Here the detector itself runs over the same held-out training streams for
+    a grid of (shift, threshold) settings — the shift added to every frame score of the class, in
+    units of that class's frame-score spread, the threshold a multiple of the learned one — and its
+    events are widened by a grid of (lead, tail) fractions of their length; each class keeps the
+    setting that minimises the paper's weighted binary error on *frames*,
+    ``weight_factor · missed frames + false-alarm frames`` (both over the class's positive /
+    negative time, as Ward's tpr and tnr are), among those whose false-alarm rate exceeds the
+    untouched detector's by at most ``max_false_rate``. Returns ``(shift (C,), thresholds (C,),
+    extend (C, 2))``; the result is never worse on these streams than no shift, the learned
+    thresholds and no widening.
+    """
+    thresholds = np.asarray(thresholds, dtype=np.float64)
+    C = len(thresholds)
+    allsc = np.concatenate([s for s, _, _ in streams])
+    spread = allsc.std(axis=0) + 1e-9
+    grid = [(a, m) for a in shift_steps for m in threshold_steps]
+    shift = np.array([[a] * C for a, _ in grid]) * spread
+    theta = np.array([[m] * C for _, m in grid]) * thresholds
+    finite = np.isfinite(thresholds)
+    theta = np.where(finite, theta, 1e12)
+    n = len(grid)
+    runs = _run_settings(streams, shift, theta, wait, neutral_index, cancelled)
+    widths = [(lead, tail) for lead in lead_steps for tail in tail_steps]
+    if (0.0, 0.0) not in widths:
+        widths.insert(0, (0.0, 0.0))
+    unwidened = widths.index((0.0, 0.0))
+    cov = [_cover(runs, n, C, np.full((n, C), lead), np.full((n, C), tail)) for lead, tail in widths]
+    tp = np.concatenate([c[0] for c in cov])  # (len(widths) * n, C): widening-major
+    fp = np.concatenate([c[1] for c in cov])
+    pos, neg = cov[0][2], cov[0][3]
+    n_all = len(widths) * n  # setting k: widening k // n, grid point k % n
+    targets = [c for c in range(C) if c != neutral_index and pos[c] > 0]
+    base = unwidened * n + grid.index((0.0, 1.0))
+    # admissible: a false-alarm rate (on the class's negative time) at most max_false_rate above the
+    # untouched detector's. Relative, not absolute: the cross-fit scores come from models fit on half
+    # the data, so their false-alarm rates overstate the final model's by a class-dependent amount
+    # (synthetic bowing: 0.031 here against 0.008 on held-out streams) and an absolute cap froze
+    # exactly the classes that need widening most
+    limit = max_false_rate + fp[base] / np.maximum(neg, 1) + 1e-12
+
+    def cost(tp, fp):  # (n, C) -> (n, C) frame-level weighted error
+        return weight_factor * (1.0 - tp / np.maximum(pos, 1)) * (pos > 0) + fp / np.maximum(neg, 1)
+
+    def penalised(tp, fp):  # cost, plus 1e6 where the false-alarm rate is not admissible
+        return cost(tp, fp) + np.where(fp / np.maximum(neg, 1) > limit, 1e6, 0.0)
+
+    cst = penalised(tp, fp)
+    pick = np.full(C, base)
+    for c in targets:
+        pick[c] = int(np.argmin(cst[:, c] + 1e-9 * np.abs(np.arange(n_all) - base)))
+    if neutral_index >= 0:  # the neutral class: the setting best for the gestures together
+        pick[neutral_index] = int(np.argmin(cst[:, targets].sum(axis=1)))
+    # the per-class picks were measured with the other classes at the same grid point: run every
+    # combination (each class at its pick or untouched) and keep the best admissible one
+    members = targets + ([neutral_index] if neutral_index >= 0 else [])
+    m = len(members)
+    if m <= 6:
+        combos = np.array([[(b >> i) & 1 for i in range(m)] for b in range(2 ** m)], dtype=bool)
+    else:  # many classes: none, all, each alone and all but each
+        eye = np.eye(m, dtype=bool)
+        combos = np.concatenate([np.zeros((1, m), bool), np.ones((1, m), bool), eye, ~eye])
+    chosen = np.tile(np.full(C, base), (len(combos), 1))
+    for i, c in enumerate(members):
+        chosen[combos[:, i], c] = pick[c]
+    g_of = np.arange(n_all) % n
+    cand_shift = shift[g_of[chosen], np.arange(C)]
+    cand_theta = theta[g_of[chosen], np.arange(C)]
+    # a class's widening changes only its own coverage: given each combination's state machine,
+    # every class takes its best admissible widening
+    n2 = len(combos)
+    runs2 = _run_settings(streams, cand_shift, cand_theta, wait, neutral_index, cancelled)
+    per_width = []
+    for lead, tail in widths:
+        tp2, fp2, _, _ = _cover(runs2, n2, C, np.full((n2, C), lead), np.full((n2, C), tail))
+        per_width.append(penalised(tp2, fp2))
+    per_width = np.stack(per_width)  # (widths, combos, C)
+    best_w = np.argmin(per_width - 1e-9 * (np.arange(len(widths)) == unwidened)[:, None, None], axis=0)
+    best = np.take_along_axis(per_width, best_w[None], axis=0)[0]
+    total = best[:, targets].sum(axis=1)
+    total[0] = min(total[0], 1e5)  # the untouched detector is always admissible
+    k = int(np.argmin(total))
+    out_theta = np.where(finite, cand_theta[k], thresholds)
+    ext = np.array([widths[w] for w in best_w[k]], dtype=np.float64)
+    if neutral_index >= 0:
+        ext[neutral_index] = 0.0  # never emitted
+    return cand_shift[k], out_theta, ext

@@ -1,0 +1,313 @@
+"""Gesture models on disk: a folder with ``model.json`` (self-describing metadata) and
+``arrays.npz`` (numbers only, loaded with ``allow_pickle=False``). No pickle anywhere.
+
+``model.json``::
+
+    {"format": "gesturelets-model/1", "name": ..., "created_at": ..., "labels": [...],
+     "joint_set": "coco17", "params": {estimator parameters}, "state": {scalars of the fitted
+     estimator}, "training": {data summary}, "metrics": {...}, "arrays": {name: [shape, dtype]}}
+
+:func:`export_model_archive` zips the two files; :func:`import_model_archive` validates an archive
+(names, sizes, the whole model) before it writes anything to its destination.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gesturelets.recognition.codebook import Codebook
+from gesturelets.recognition.descriptor import block_slices, weight_vector
+from gesturelets.recognition.estimator import BagOfGesturelets
+from gesturelets.skeletons.joints import UnknownJointSetError
+
+__all__ = ["FORMAT", "GestureModel", "ModelFormatError", "save_model", "load_model", "export_model_archive",
+           "import_model_archive", "default_model_dir", "load_default_model", "MAX_ARCHIVE_BYTES"]
+
+FORMAT = "gesturelets-model/1"
+MODEL_JSON = "model.json"
+ARRAYS = "arrays.npz"
+MAX_ARCHIVE_BYTES = 256 * 1024 * 1024
+_ARRAY_NAMES = ("centres", "rms", "W", "b", "V", "c", "thresholds", "Wr", "br")
+
+
+class ModelFormatError(ValueError):
+    """A folder or archive that is not a valid gesturelets model; the message says what is wrong."""
+
+
+@dataclass
+class GestureModel:
+    """A fitted estimator and what describes it."""
+
+    estimator: BagOfGesturelets
+    name: str = "model"
+    training: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    created_at: float = field(default_factory=time.time)
+
+    @property
+    def labels(self) -> list[str]:
+        return [str(c) for c in self.estimator.classes_]
+
+    @property
+    def joint_set(self) -> str:
+        return self.estimator.joint_set
+
+    @property
+    def params(self) -> dict:
+        return _json_params(self.estimator)
+
+    def detector(self, **kwargs):
+        from gesturelets.recognition.online import OnlineDetector
+        return OnlineDetector(self, **kwargs)
+
+    def describe(self) -> dict:
+        return {"format": FORMAT, "name": self.name, "created_at": self.created_at, "labels": self.labels,
+                "joint_set": self.joint_set, "params": self.params, "training": self.training,
+                "metrics": self.metrics}
+
+
+def _json_params(est: BagOfGesturelets) -> dict:
+    out = {}
+    for k, v in est.get_params().items():
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, tuple):
+            v = list(v)
+        out[k] = v
+    return out
+
+
+def _json_safe(obj):
+    return json.loads(json.dumps(obj, default=lambda o: o.item() if isinstance(o, np.generic) else str(o)))
+
+
+def save_model(model: GestureModel, directory: str | os.PathLike) -> Path:
+    """Write ``model`` into ``directory`` (created; files replaced atomically)."""
+    est = model.estimator
+    est._check_fitted()
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    arrays = {"centres": est.codebook_.centres.astype(np.float32), "rms": np.asarray(est.rms_, np.float64),
+              "W": est.W_.astype(np.float32), "b": np.asarray(est.b_, np.float64),
+              "V": est.V_.astype(np.float32), "c": np.asarray(est.c_, np.float64),
+              "thresholds": np.asarray(est.thresholds_, np.float64),
+              "Wr": np.asarray(est.Wr_, np.float64), "br": np.asarray(est.br_, np.float64),
+              "extend": np.asarray(getattr(est, "extend_", np.zeros((len(est.classes_), 2))), np.float64)}
+    pc = getattr(est, "posture_codebook_", None)
+    if pc is not None:
+        arrays["posture_centres"] = pc.centres.astype(np.float32)
+    state = {"classes": [str(c) for c in est.classes_], "lr_classes": [str(c) for c in est.lr_classes_],
+             "dim": int(est.dim_), "negative_wait": int(est.negative_wait_),
+             "neutral_index": int(est.neutral_index_), "hist_scale": float(est.hist_scale_),
+             "sigma2": float(est.codebook_.sigma2), "rec_scale": float(est.rec_scale_),
+             "summary": getattr(est, "training_summary_", {})}
+    if pc is not None:
+        state["posture_sigma2"] = float(pc.sigma2)
+    doc = model.describe()
+    doc["state"] = state
+    doc["arrays"] = {k: [list(v.shape), str(v.dtype)] for k, v in arrays.items()}
+    doc = _json_safe(doc)
+    tmp_npz = d / f".{ARRAYS}.tmp"
+    with open(tmp_npz, "wb") as f:
+        np.savez_compressed(f, **arrays)
+    tmp_json = d / f".{MODEL_JSON}.tmp"
+    tmp_json.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    os.replace(tmp_npz, d / ARRAYS)
+    os.replace(tmp_json, d / MODEL_JSON)
+    return d
+
+
+def _fail(where, msg):
+    raise ModelFormatError(f"{where}: {msg}")
+
+
+def load_model(directory: str | os.PathLike) -> GestureModel:
+    """Read and validate a model folder; :class:`ModelFormatError` names what is wrong."""
+    d = Path(directory)
+    if not d.is_dir():
+        _fail(d, "no such model folder")
+    mj = d / MODEL_JSON
+    if not mj.is_file():
+        _fail(d, f"not a gesturelets model folder (no {MODEL_JSON})")
+    try:
+        doc = json.loads(mj.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        _fail(mj, f"not valid JSON ({e})")
+    if not isinstance(doc, dict):
+        _fail(mj, "must be a JSON object")
+    if doc.get("format") != FORMAT:
+        _fail(mj, f"format: expected {FORMAT!r}, got {doc.get('format')!r} (not a gesturelets model)")
+    for key in ("params", "state", "labels", "joint_set"):
+        if key not in doc:
+            _fail(mj, f"{key}: missing")
+    params, state = doc["params"], doc["state"]
+    if not isinstance(params, dict) or not isinstance(state, dict):
+        _fail(mj, "params and state must be objects")
+    est = BagOfGesturelets()
+    valid = set(est.get_params())
+    unknown = set(params) - valid
+    if unknown:
+        _fail(mj, f"params: unknown parameter(s) {', '.join(sorted(unknown))}")
+    try:
+        # folders written before the arm block: their descriptor has none
+        est.set_params(**{"arm_weight": 0.0, "posture_words": 0, **params})
+        est._check_params()
+    except (ValueError, TypeError, UnknownJointSetError) as e:
+        _fail(mj, f"params: {e}")
+    npz = d / ARRAYS
+    if not npz.is_file():
+        _fail(d, f"{ARRAYS} missing")
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:  # zipfile.BadZipFile, ValueError (pickled object arrays), OSError
+        _fail(npz, f"cannot be read as numeric arrays ({type(e).__name__}: {e})")
+    for k in _ARRAY_NAMES:
+        if k not in arrays:
+            _fail(npz, f"array {k!r} missing")
+        a = arrays[k]
+        if a.dtype.kind not in "fi" or not np.isfinite(a).all():
+            _fail(npz, f"array {k!r} must be finite numbers")
+    try:
+        classes = [str(c) for c in state["classes"]]
+        lr_classes = [str(c) for c in state["lr_classes"]]
+        dim = int(state["dim"])
+        wait = int(state["negative_wait"])
+        neutral_index = int(state["neutral_index"])
+        hist_scale = float(state["hist_scale"])
+        sigma2 = float(state["sigma2"])
+        rec_scale = float(state["rec_scale"])
+    except (KeyError, TypeError, ValueError) as e:
+        _fail(mj, f"state: missing or malformed field ({e})")
+    C, L = len(classes), len(lr_classes)
+    if C < 1 or doc["labels"] != classes:
+        _fail(mj, "labels: must list the model's classes")
+    if dim not in (2, 3):
+        _fail(mj, f"state.dim: must be 2 or 3, got {dim}")
+    cent = arrays["centres"]
+    feat = len(weight_vector(dim, est.alpha, est.beta, est.gamma, "paper", None, est.use_angles, est.arm_weight)[0])
+    if cent.ndim != 2 or cent.shape[1] != feat or cent.shape[0] < 1:
+        _fail(npz, f"centres: expected shape (K, {feat}), got {cent.shape}")
+    K = cent.shape[0]
+    posture_codebook = None
+    if int(est.posture_words) or "posture_centres" in arrays:
+        pcent = arrays.get("posture_centres")
+        if pcent is None:
+            _fail(npz, f"array 'posture_centres' missing (params.posture_words is {est.posture_words})")
+        if not int(est.posture_words):
+            _fail(npz, "array 'posture_centres' present but params.posture_words is 0")
+        if pcent.dtype.kind not in "fi" or not np.isfinite(pcent).all() or pcent.ndim != 2 \
+                or pcent.shape[1] != dim or not 1 <= pcent.shape[0] <= int(est.posture_words):
+            _fail(npz, f"posture_centres: expected shape (1..{est.posture_words}, {dim}) finite numbers, "
+                       f"got {pcent.shape}")
+        try:
+            psigma2 = float(state["posture_sigma2"])
+        except (KeyError, TypeError, ValueError) as e:
+            _fail(mj, f"state: missing or malformed field ({e})")
+        posture_codebook = Codebook(len(pcent)).set_centres(pcent, psigma2)
+        K += len(pcent)
+    if "extend" in arrays:  # models written before event widening have none: no widening
+        a = arrays["extend"]
+        if a.dtype.kind not in "fi" or not np.isfinite(a).all() or a.shape != (C, 2) or (a < 0).any():
+            _fail(npz, f"extend: expected ({C}, 2) non-negative finite numbers, got shape {a.shape}")
+    if arrays["rms"].shape == (4,):  # written before the arm block: its RMS is never used
+        arrays["rms"] = np.r_[arrays["rms"], 1.0]
+    expect = {"rms": (len(block_slices(dim)),), "W": (C, K), "b": (C,), "V": (L, K), "c": (L,), "thresholds": (C,), "Wr": (C, K),
+              "br": (C,)}
+    for k, shp in expect.items():
+        if arrays[k].shape != shp:
+            _fail(npz, f"{k}: expected shape {shp}, got {arrays[k].shape}")
+    if not set(classes) <= set(lr_classes) or not -1 <= neutral_index < C:
+        _fail(mj, "state: classes / lr_classes / neutral_index are inconsistent")
+    est.descriptor_config_ = est._config()
+    est.dim_ = dim
+    est.rms_ = arrays["rms"].astype(np.float64)
+    est.codebook_ = Codebook(len(cent)).set_centres(cent, sigma2)
+    est.posture_codebook_ = posture_codebook
+    est.classes_ = np.array(classes)
+    est.lr_classes_ = np.array(lr_classes)
+    est.W_ = arrays["W"].astype(np.float32)
+    est.b_ = arrays["b"].astype(np.float64)
+    est.V_ = arrays["V"].astype(np.float32)
+    est.c_ = arrays["c"].astype(np.float64)
+    est.thresholds_ = arrays["thresholds"].astype(np.float64)
+    est.Wr_ = arrays["Wr"].astype(np.float64)
+    est.br_ = arrays["br"].astype(np.float64)
+    est.extend_ = arrays["extend"].astype(np.float64) if "extend" in arrays else np.zeros((C, 2))
+    est.rec_scale_ = rec_scale
+    est.negative_wait_ = wait
+    est.neutral_index_ = neutral_index
+    est.hist_scale_ = hist_scale
+    est.training_summary_ = state.get("summary", {})
+    est._prepare()
+    return GestureModel(estimator=est, name=str(doc.get("name", d.name)), training=doc.get("training") or {},
+                        metrics=doc.get("metrics") or {}, created_at=float(doc.get("created_at") or 0.0))
+
+
+def export_model_archive(directory: str | os.PathLike) -> bytes:
+    """Zip a (validated) model folder's two files into bytes."""
+    load_model(directory)
+    d = Path(directory)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.write(d / MODEL_JSON, MODEL_JSON)
+        zf.write(d / ARRAYS, ARRAYS)
+    return buf.getvalue()
+
+
+def import_model_archive(data: bytes, dest_dir: str | os.PathLike) -> GestureModel:
+    """Validate a model archive and unpack it into ``dest_dir`` (which must not hold a model yet)."""
+    if len(data) > MAX_ARCHIVE_BYTES:
+        raise ModelFormatError(f"model archive: larger than {MAX_ARCHIVE_BYTES} bytes")
+    try:
+        zf = zipfile.ZipFile(io.BytesIO(data))
+    except zipfile.BadZipFile:
+        raise ModelFormatError("model archive: not a zip file") from None
+    with zf:
+        names = zf.namelist()
+        if sorted(names) != sorted([MODEL_JSON, ARRAYS]):
+            raise ModelFormatError(f"model archive: must contain exactly {MODEL_JSON} and {ARRAYS}, "
+                                   f"found {names[:10]}")
+        total = sum(i.file_size for i in zf.infolist())
+        if total > MAX_ARCHIVE_BYTES:
+            raise ModelFormatError("model archive: unpacks to more than the size limit")
+        dest = Path(dest_dir)
+        if (dest / MODEL_JSON).exists():
+            raise ModelFormatError(f"{dest}: already holds a model")
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".import-", dir=dest.parent))
+        try:
+            for n in (MODEL_JSON, ARRAYS):
+                try:
+                    (tmp / n).write_bytes(zf.read(n))
+                except (zipfile.BadZipFile, OSError, RuntimeError) as e:
+                    raise ModelFormatError(f"model archive: cannot read {n} ({e})") from None
+            load_model(tmp)  # validate completely before installing
+            dest.mkdir(parents=True, exist_ok=True)
+            for n in (MODEL_JSON, ARRAYS):
+                os.replace(tmp / n, dest / n)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return load_model(dest)
+
+
+def default_model_dir() -> Path:
+    """The shipped default model (trained on synthetic data only): ``recognition/default_model/``."""
+    return Path(__file__).resolve().parent / "default_model"
+
+
+def load_default_model() -> GestureModel:
+    d = default_model_dir()
+    if not (d / MODEL_JSON).is_file():
+        raise ModelFormatError(f"{d}: the default gesture model is missing; rebuild it with "
+                               "`gesturelets build-default-model`")
+    return load_model(d)
