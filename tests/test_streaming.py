@@ -206,11 +206,11 @@ def test_stream_jpeg_frames_people_with_stable_track_ids(live_server, jpeg_frame
 
 
 def test_openpose_stream_and_joint_mapping(live_server, jpeg_frames):
-    from gesturelets.app.streaming import joint_map
+    from gesturelets.recognition.live import stream_mapping
 
-    m = joint_map("openpose18", "coco17")
+    m = stream_mapping("openpose18", "coco17").order
     assert m is not None and len(m) == 17 and m[0] == 0 and m[5] == 5 and m[6] == 2  # nose; l/r shoulder
-    assert joint_map("coco17", "openpose18") is None  # coco17 has no neck
+    assert stream_mapping("coco17", "openpose18") is None  # coco17 has no neck
     with ws(live_server) as sock:
         ready = hello(sock, pose_model="openpose")
         assert ready["pose_model"] == "openpose" and ready["joint_set"] == "openpose18"
@@ -653,12 +653,12 @@ def test_a_stream_started_while_the_detector_compiles_sends_skeletons_then_detec
         for f in range(5):
             assert proc._ensure_detector() is False
             assert proc._detect(f, people(f), "coco17", []) == []
-        assert proc.detector is None
+        assert proc.live.detector is None
         assert len(proc.warnings) == 1 and "being compiled" in proc.warnings[0]
     finally:
         online._warming[0] -= 1
     assert proc._ensure_detector() is False  # detection starting late is not a model switch
-    assert proc.detector is not None
+    assert proc.live.detector is not None
     events = []
     for f in range(5, len(kp)):
         events += proc._detect(f, people(f), "coco17", [])

@@ -5,7 +5,7 @@ Streams read it once per frame::
     holder = app.state.active_model          # or request.app.state / websocket.app.state
     current = holder.current                  # ActiveModelRef | None (None: no model loaded)
     if current is not None and current.version != my_version:
-        detector = OnlineDetector(current.model, ...)   # switch at the next frame, keep the stream
+        live.set_model(current.model, ...)       # switch at the next frame, keep the stream
         my_version = current.version
 
 ``activate`` replaces the reference atomically (one attribute assignment under a lock), so a reader

@@ -51,9 +51,6 @@ CLOSE_UNAUTHORIZED = 4401
 CLOSE_NOT_FOUND = 4404
 CLOSE_GOING_AWAY = 1001
 
-#: a track the tracker has not reported for this many processed frames is dropped from the detector
-TRACK_TIMEOUT_FRAMES = 90
-
 #: JPEG quality of the frames sent to viewers that ask for previews (``/ws/sources/{id}?preview=1``)
 PREVIEW_JPEG_QUALITY = 70
 
@@ -278,15 +275,10 @@ class FrameProcessor:
         self._skeleton_joint_set: str | None = None
         self._gesture: _GestureRef | None = None
         self._gesture_key: Any = object()
-        self.detector: Any = None
-        self.detector_labels: list[str] | None = None
         self.frame_index = 0
-        self._last_seen: dict[int, int] = {}
-        # events the previous gesture model had detected (armed, or held for the rest of the gesture)
-        # when the model was switched: sent with the next frame instead of lost
-        self._carried: list = []
         self.warnings: list[str] = []  # to send to the client (drained by the owner)
-        self._warned: set[str] = set()
+        from gesturelets.recognition.live import LiveDetector
+        self.live = LiveDetector(warn=self.warnings.append)
         self._deferred = False  # the detector waits for the kernels' warm-up
 
     # -- configuration ------------------------------------------------------------------------
@@ -316,9 +308,7 @@ class FrameProcessor:
         self._reset_tracks()
 
     def _reset_tracks(self) -> None:
-        if self.detector is not None:
-            self.detector.reset()
-        self._last_seen.clear()
+        self.live.reset()
 
     def _ensure_detector(self) -> bool:
         """(Re)build the online detector if the config or the active model changed; True if it did."""
@@ -327,9 +317,10 @@ class FrameProcessor:
         key = (None if ref is None else (ref.model_id, ref.version), gestures, self._config.min_probability)
         if key == self._gesture_key:
             return False
-        from gesturelets.recognition.online import OnlineDetector, warming_up
+        from gesturelets.recognition.live import model_labels
+        from gesturelets.recognition.online import warming_up
 
-        if self.detector is None and ref is not None and warming_up():
+        if self.live.detector is None and ref is not None and warming_up():
             # the service is compiling the detector's kernels (the first start after an install):
             # skeletons flow meanwhile, gestures are detected from the frame it is done
             if not self._deferred:
@@ -341,26 +332,19 @@ class FrameProcessor:
         changed = not deferred  # detection starting late is not a model switch
         self._gesture_key = key
         self._gesture = ref
-        if self.detector is not None:
-            self._carried += self.detector.flush()
-        self.detector = None
-        self.detector_labels = None
-        if ref is None or ref.model is None:
-            return changed
+        model = None if ref is None else ref.model
         labels = self._config.gestures
-        if labels is not None:
-            known = set(model_labels(ref.model))
+        if model is not None and labels is not None:
+            # the gestures of interest were checked against the model of the time: the one it follows
+            # now may lack some
+            known = set(model_labels(model))
             kept = [g for g in labels if g in known]
             if len(kept) < len(labels):
                 self.warnings.append(f"model {ref.model_id} does not know "
                                      f"{', '.join(sorted(set(labels) - known))}; detecting "
                                      f"{', '.join(kept) if kept else 'nothing'}")
             labels = kept
-        self.detector_labels = labels
-        if labels is not None and not labels:
-            return changed
-        self.detector = OnlineDetector(ref.model, labels=labels, min_probability=self._config.min_probability)
-        self._last_seen.clear()
+        self.live.set_model(model, labels, self._config.min_probability)
         return changed
 
     def prepare(self) -> bool:
@@ -443,62 +427,8 @@ class FrameProcessor:
         return tracked, msg.width, msg.height, js.name
 
     def _detect(self, index: int, people: list, joint_set: str, ended: list[int]) -> list[dict]:
-        for tp in people:
-            self._last_seen[int(tp.track_id)] = index
-        ended_set = {int(t) for t in ended}
-        stale = [t for t, last in self._last_seen.items()
-                 if t in ended_set or index - last > TRACK_TIMEOUT_FRAMES]
-        finished, self._carried = self._carried, []  # the previous model's last events, if it was switched
-        # a person who leaves mid-gesture: the detector emits an armed gesture now
-        for t in stale:
-            del self._last_seen[t]
-            if self.detector is not None:
-                finished += self.detector.drop_track(t)
-        if self.detector is None:
-            return [d.to_dict() for d in finished]
-        model_js = model_joint_set(self._gesture.model)
-        by_name = joint_map(joint_set, model_js) if model_js != joint_set else None
-        poses: dict[int, np.ndarray] = {}
-        for tp in people:
-            kp = np.asarray(tp.person.keypoints, dtype=np.float32)
-            if by_name is not None:  # e.g. OpenPose's 18 joints -> the 17 COCO joints of the model
-                kp = kp[by_name]
-            elif model_js != joint_set:
-                if model_js != "canonical":
-                    msg = (f"the gesture model expects {model_js} joints, the stream gives {joint_set}: "
-                           f"no gestures detected")
-                    if msg not in self._warned:
-                        self._warned.add(msg)
-                        self.warnings.append(msg)
-                    return [d.to_dict() for d in finished]
-                from gesturelets.skeletons.joints import to_canonical
-                kp = to_canonical(kp[None], joint_set)[0]
-            poses[int(tp.track_id)] = kp
-        detections = finished + self.detector.update(index, poses)
-        return [d.to_dict() for d in detections]
-
-
-def joint_map(src: str, dst: str) -> np.ndarray | None:
-    """Indices into ``src`` joints giving the ``dst`` joint order, when ``src`` has every ``dst`` joint by
-    name (openpose18 -> coco17); None otherwise (and for canonical, which is reached by to_canonical)."""
-    from gesturelets.skeletons.joints import get_joint_set, joint_order
-
-    order = joint_order(src, dst) if get_joint_set(dst).name != "canonical" else None
-    return None if order is None else np.array(order)
-
-
-def model_labels(model: Any) -> list[str]:
-    labels = getattr(model, "labels", None)
-    if labels is None and getattr(model, "metadata", None) is not None:
-        labels = getattr(model.metadata, "labels", None)
-    return [str(x) for x in (labels or [])]
-
-
-def model_joint_set(model: Any) -> str:
-    js = getattr(model, "joint_set", None)
-    if js is None and getattr(model, "metadata", None) is not None:
-        js = getattr(model.metadata, "joint_set", None)
-    return getattr(js, "name", js) or "coco17"
+        poses = {int(tp.track_id): np.asarray(tp.person.keypoints, dtype=np.float32) for tp in people}
+        return [d.to_dict() for d in self.live.update(index, poses, joint_set, ended)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -655,6 +585,7 @@ class StreamService:
             if ref is None:
                 raise ValueError("no gesture model is active: activate one (POST /api/models/{id}/activate) "
                                  "before asking for gestures")
+            from gesturelets.recognition.live import model_labels
             known = model_labels(ref.model)
             unknown = [g for g in gestures if g not in known]
             if unknown:
@@ -666,6 +597,8 @@ class StreamService:
 
     def describe(self, config: StreamConfig) -> dict:
         """The config part of a ``ready`` message (blocking-safe: models already loaded)."""
+        from gesturelets.recognition.live import model_labels
+
         pose = self.pose_model(config.pose_model)
         ref = self.gesture_model(config.model_id)
         return {

@@ -33,6 +33,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from gesturelets.recognition.estimator import Cancelled
+from gesturelets.recognition.live import estimator_of, recording_reader
 from gesturelets.skeletons.joints import to_canonical
 from gesturelets.skeletons.sequence_file import SkeletonSequence
 from gesturelets.recognition.ward import (NEGATIVE_RATES, NEGATIVE_TYPES, POSITIVE_RATES, POSITIVE_TYPES, RATES, SEGMENT_TYPES, frame_types,
@@ -46,27 +47,18 @@ _POSITIVE = [SEGMENT_TYPES.index(k) for k in POSITIVE_TYPES]
 _NEGATIVE = [SEGMENT_TYPES.index(k) for k in NEGATIVE_TYPES]
 
 
-def _estimator(model):
-    est = getattr(model, "estimator", model)
-    est._check_fitted()
-    return est
-
-
-def _view(est, seqs: list):
-    """Whether the data goes through canonical joints (another skeleton source than the model's:
-    model and data both read through them), the estimator to use, and the data's frame rate."""
-    canonical = bool({s.joint_set for s in seqs} - {est.joint_set})
-    fps = float(np.median([s.fps for s in seqs])) if seqs else 30.0
-    return canonical, (est.with_joint_set("canonical") if canonical else est), fps
-
-
-def _examples(est, sequences):
+def _examples(model, sequences):
+    """The labelled segments of ``sequences`` as the model reads them: (X, y, frame rate, estimator)."""
     from gesturelets.recognition.datasets import labelled_examples
 
     seqs = list(sequences)
-    canonical, est, fps = _view(est, seqs)
+    est, canonical = recording_reader(model, {s.joint_set for s in seqs})
     X, y, _ = labelled_examples(seqs, joint_set="canonical" if canonical else None)
-    return X, [str(v) for v in y], fps, est
+    return X, [str(v) for v in y], _fps(seqs), est
+
+
+def _fps(seqs: list) -> float:
+    return float(np.median([s.fps for s in seqs])) if seqs else 30.0
 
 
 def _map_label(est, label: str):
@@ -87,7 +79,7 @@ def _tick(progress, cancelled, done, total):
 
 def evaluate_recognition(model, sequences: Iterable[SkeletonSequence], progress: Callable | None = None,
                          cancelled: Callable | None = None) -> dict:
-    X, y, _, est = _examples(_estimator(model), sequences)
+    X, y, _, est = _examples(estimator_of(model), sequences)
     pairs = [(x, _map_label(est, l)) for x, l in zip(X, y)]
     pairs = [(x, l) for x, l in pairs if l is not None]
     if not pairs:
@@ -243,7 +235,7 @@ def _targets_present(est, mapped: list) -> list[str]:
 
 def evaluate_streams(model, sequences: Iterable[SkeletonSequence], repeats: int = 10, seed: int = 0,
                      progress: Callable | None = None, cancelled: Callable | None = None) -> dict:
-    X, y, fps, est = _examples(_estimator(model), sequences)
+    X, y, fps, est = _examples(estimator_of(model), sequences)
     if not X:
         raise ValueError("no labelled test segments to build streams from")
     repeats = int(repeats)
@@ -275,11 +267,12 @@ def evaluate_continuous(model, sequences: Iterable[SkeletonSequence], progress: 
     and every seam is a jump to another person; a robot mostly watches one person standing, with
     gestures in between. A recording of that (``gesturelets synth --streams``, or a labelled session
     of one's own) measured as it is says what a user will see."""
-    est = _estimator(model)
+    est = estimator_of(model)
     seqs = [s for s in sequences if s.segments]
     if not seqs:
         raise ValueError("no sequence has labelled segments to compare the detector's events with")
-    canonical, est, fps = _view(est, seqs)
+    est, canonical = recording_reader(est, {s.joint_set for s in seqs})
+    fps = _fps(seqs)
     recordings = []
     for seq in seqs:
         for track_id in sorted({g.track for g in seq.segments}):

@@ -162,37 +162,15 @@ def _train(args) -> int:
 
 # --- detect ----------------------------------------------------------------------------------
 
-def run_detector(model, seq, labels=None, min_probability: float = 0.0):
-    """Run the online detector frame by frame over every track of ``seq``; list of Detection."""
-    from gesturelets.skeletons.joints import to_canonical
-    from gesturelets.recognition.online import OnlineDetector
-
-    est = getattr(model, "estimator", model)
-    js = est.joint_set
-    if seq.joint_set != js:  # another skeleton source: both through the canonical joints
-        est, js = est.with_joint_set("canonical"), "canonical"
-    det = OnlineDetector(est, labels=labels, min_probability=min_probability)
-    tracks = [(t.id, t.start, t.keypoints if seq.joint_set == js else to_canonical(t.keypoints, seq.joint_set))
-              for t in seq.tracks]
-    events = []
-    for f in range(seq.num_frames):
-        poses = {tid: kp[f - start] for tid, start, kp in tracks if start <= f < start + len(kp)}
-        events += det.update(f, poses)
-        for tid, start, kp in tracks:  # a track that ended: flush it now (its gesture ends with it)
-            if start + len(kp) == f + 1:
-                events += det.drop_track(tid)
-    events += det.flush()
-    return events
-
-
 def _detect(args) -> int:
+    from gesturelets.recognition.live import detect_sequence
     from gesturelets.skeletons.sequence_file import read_skeleton_file
 
     model = _open_model(args.model)
     seq = read_skeleton_file(args.file)
     labels = [l.strip() for l in args.labels.split(",")] if args.labels else None
     try:
-        events = run_detector(model, seq, labels, args.min_probability)
+        events = detect_sequence(model, seq, labels, args.min_probability)
     except ValueError as e:
         raise UserError(str(e)) from None
     doc = {"events": [e.to_dict() for e in events]}

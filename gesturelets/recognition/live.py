@@ -1,0 +1,207 @@
+"""Gesture detection on tracked people whose poses come in some joint set: the one place that
+decides how a gesture model meets tracked poses.
+
+* :func:`estimator_of` is how a :class:`~.model_io.GestureModel` (or a fitted estimator, taken as it
+  is) gives its estimator; :func:`model_labels` and :func:`model_joint_set` read it.
+* A live stream (the tablet's frames or skeletons, a server-side camera) feeds a
+  :class:`LiveDetector` one frame at a time. Poses of the model's joint set go in as they are; a set
+  that has every joint of the model's by name gives those joints (OpenPose's 18 joints -> the 17
+  COCO joints of the model, which then reads what it was trained on); a model of canonical joints
+  gets canonical poses; any other set gets a warning and no gestures (:func:`stream_mapping`).
+* A recording (``gesturelets detect``, the evaluation protocols) from another skeleton source than
+  the model's is read with model and data both through the canonical joints
+  (:func:`recording_reader`); :func:`detect_sequence` runs a :class:`LiveDetector` over every track
+  of a skeleton sequence.
+
+numpy and the recogniser only: no FastAPI, OpenCV or onnxruntime here.
+"""
+from __future__ import annotations
+
+import logging
+from typing import Callable, Iterable, Mapping
+
+import numpy as np
+
+from gesturelets.recognition.estimator import BagOfGesturelets
+from gesturelets.recognition.model_io import GestureModel
+from gesturelets.recognition.online import Detection, OnlineDetector
+from gesturelets.skeletons.joints import get_joint_set, joint_order, to_canonical
+from gesturelets.skeletons.sequence_file import SkeletonSequence
+
+__all__ = ["TRACK_TIMEOUT_FRAMES", "LiveDetector", "PoseMapping", "detect_sequence", "estimator_of",
+           "model_joint_set", "model_labels", "recording_reader", "stream_mapping"]
+
+log = logging.getLogger(__name__)
+
+#: a track not reported for this many frames is dropped (a gesture it had armed is emitted then)
+TRACK_TIMEOUT_FRAMES = 90
+
+
+def estimator_of(model: GestureModel | BagOfGesturelets) -> BagOfGesturelets:
+    """The fitted estimator of a gesture model (an estimator is its own)."""
+    est = model.estimator if isinstance(model, GestureModel) else model
+    est._check_fitted()
+    return est
+
+
+def model_labels(model: GestureModel | BagOfGesturelets) -> list[str]:
+    return [str(c) for c in estimator_of(model).classes_]
+
+
+def model_joint_set(model: GestureModel | BagOfGesturelets) -> str:
+    return get_joint_set(estimator_of(model).joint_set).name
+
+
+class PoseMapping:
+    """How one frame's ``(J, C)`` pose of joint set ``source`` becomes a pose the model reads: as it
+    is, the model's joints picked by name (``order``), or the canonical joints (``canonical``)."""
+
+    __slots__ = ("source", "order", "canonical")
+
+    def __init__(self, source: str, order: tuple[int, ...] | None = None, canonical: bool = False) -> None:
+        self.source = source
+        self.order = None if order is None else np.array(order)
+        self.canonical = canonical
+
+    def __call__(self, pose: np.ndarray) -> np.ndarray:
+        if self.order is not None:
+            return pose[self.order]
+        if self.canonical:
+            return to_canonical(pose[None], self.source)[0]
+        return pose
+
+
+def stream_mapping(source: str, target: str) -> PoseMapping | None:
+    """How a stream's poses of joint set ``source`` reach a model of joint set ``target``; None when
+    they cannot (``target`` has a joint ``source`` lacks, and is not the canonical set)."""
+    source, target = get_joint_set(source).name, get_joint_set(target).name
+    if source == target:
+        return PoseMapping(source)
+    if target == "canonical":
+        return PoseMapping(source, canonical=True)
+    order = joint_order(source, target)
+    return None if order is None else PoseMapping(source, order=order)
+
+
+def recording_reader(model: GestureModel | BagOfGesturelets,
+                     joint_sets: Iterable[str]) -> tuple[BagOfGesturelets, bool]:
+    """The estimator that reads recordings of ``joint_sets``, and whether their poses go through the
+    canonical joints first: when one is another skeleton source than the model's, model and data
+    are both read through them."""
+    est = estimator_of(model)
+    canonical = bool(set(joint_sets) - {est.joint_set})
+    return (est.with_joint_set("canonical") if canonical else est), canonical
+
+
+class LiveDetector:
+    """The online detector of one stream of tracked people, across gesture-model switches.
+
+    :meth:`update` takes one frame's poses by track id, in the stream's joint set, and the ids the
+    tracker reports ended: a track that ended or has not been seen for ``track_timeout`` frames is
+    dropped, and a gesture it had armed is emitted then. :meth:`set_model` switches the model: the
+    events the old detector still held (armed, or widened past the frames it had seen) come out
+    with the next update instead of being lost. ``warn`` receives what the stream's client should
+    be told (each message once). Not thread-safe: one call at a time.
+    """
+
+    def __init__(self, track_timeout: int = TRACK_TIMEOUT_FRAMES,
+                 warn: Callable[[str], None] | None = None) -> None:
+        self.track_timeout = int(track_timeout)
+        self._warn = warn if warn is not None else log.warning
+        self._warned: set[str] = set()
+        self.detector: OnlineDetector | None = None
+        self._target: str | None = None  # the model's joint set
+        self._mappings: dict[str, PoseMapping | None] = {}
+        self._last_seen: dict[int, int] = {}
+        self._carried: list[Detection] = []
+
+    def set_model(self, model: GestureModel | BagOfGesturelets | None, labels: list[str] | None = None,
+                  min_probability: float = 0.0) -> None:
+        """Detect with ``model`` from the next update on (None, or ``labels`` empty: detect nothing);
+        ``labels`` restricts the gestures reported (ValueError for one the model does not know)."""
+        if self.detector is not None:
+            self._carried += self.detector.flush()
+        self.detector = None
+        if model is None or (labels is not None and not labels):
+            return
+        est = estimator_of(model)
+        self.detector = OnlineDetector(est, labels=labels, min_probability=min_probability)
+        self._target = model_joint_set(est)
+        self._mappings.clear()
+        self._last_seen.clear()
+
+    def reset(self) -> None:
+        """Forget every track (the tracker started again: its ids will be reused)."""
+        if self.detector is not None:
+            self.detector.reset()
+        self._last_seen.clear()
+
+    def _mapping(self, joint_set: str) -> PoseMapping | None:
+        if joint_set not in self._mappings:
+            self._mappings[joint_set] = stream_mapping(joint_set, self._target)
+        return self._mappings[joint_set]
+
+    def update(self, frame_index: int, poses: Mapping[int, np.ndarray], joint_set: str,
+               ended: Iterable[int] = ()) -> list[Detection]:
+        """Feed one frame: ``poses`` maps track id -> ``(J, C)`` pose of ``joint_set``; ``ended``: tracks
+        the tracker reports gone. Returns the detections emitted now (those carried over a model
+        switch and those of dropped tracks first)."""
+        index = int(frame_index)
+        for t in poses:
+            self._last_seen[int(t)] = index
+        gone = {int(t) for t in ended}
+        stale = [t for t, last in self._last_seen.items() if t in gone or index - last > self.track_timeout]
+        out, self._carried = self._carried, []
+        # a person who leaves mid-gesture: the detector emits an armed gesture now
+        for t in stale:
+            del self._last_seen[t]
+            if self.detector is not None:
+                out += self.detector.drop_track(t)
+        if self.detector is None:
+            return out
+        if poses:
+            mapping = self._mapping(joint_set)
+            if mapping is None:
+                self._warn_once(f"the gesture model expects {self._target} joints, the stream gives {joint_set}: "
+                                f"no gestures detected")
+                return out
+            poses = {int(t): mapping(p) for t, p in poses.items()}
+        return out + self.detector.update(index, poses)
+
+    def drop_tracks(self, tracks: Iterable[int]) -> list[Detection]:
+        """Tracks that ended now (a recording's track at its last frame): their last detections."""
+        out: list[Detection] = []
+        for t in tracks:
+            self._last_seen.pop(int(t), None)
+            if self.detector is not None:
+                out += self.detector.drop_track(int(t))
+        return out
+
+    def flush(self) -> list[Detection]:
+        """End of stream: every track's last detections (and any carried over a model switch)."""
+        out, self._carried = self._carried, []
+        self._last_seen.clear()
+        return out + (self.detector.flush() if self.detector is not None else [])
+
+    def _warn_once(self, message: str) -> None:
+        if message not in self._warned:
+            self._warned.add(message)
+            self._warn(message)
+
+
+def detect_sequence(model: GestureModel | BagOfGesturelets, seq: SkeletonSequence, labels: list[str] | None = None,
+                    min_probability: float = 0.0) -> list[Detection]:
+    """Run the online detector frame by frame over every track of ``seq``, each track dropped at its
+    last frame (its gesture ends with it)."""
+    est, canonical = recording_reader(model, [seq.joint_set])
+    live = LiveDetector()
+    live.set_model(est, labels, min_probability)
+    tracks = [(t.id, t.start, to_canonical(t.keypoints, seq.joint_set) if canonical else t.keypoints)
+              for t in seq.tracks]
+    events = []
+    for f in range(seq.num_frames):
+        poses = {tid: kp[f - start] for tid, start, kp in tracks if start <= f < start + len(kp)}
+        events += live.update(f, poses, est.joint_set)
+        events += live.drop_tracks([tid for tid, start, kp in tracks if start + len(kp) == f + 1])
+    events += live.flush()
+    return events
