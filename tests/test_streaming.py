@@ -110,7 +110,7 @@ def doc_examples() -> list[dict]:
 
 
 def test_jpeg_size_and_reduced_decode():
-    from gesturelets.app.streaming import FrameDecodeError, decode_frame, jpeg_size
+    from gesturelets.app.streaming.frames import FrameDecodeError, decode_frame, jpeg_size
 
     big = np.random.default_rng(0).integers(0, 255, (720, 1280, 3), dtype=np.uint8)
     data = cv2.imencode(".jpg", big)[1].tobytes()
@@ -131,7 +131,7 @@ def test_jpeg_size_and_reduced_decode():
 
 
 def test_latest_slot_replaces_and_counts():
-    from gesturelets.app.streaming import LatestSlot
+    from gesturelets.app.streaming.slot import LatestSlot
 
     async def main():
         slot = LatestSlot(merge=lambda old, new: {"n": new["n"], "events": old["events"] + new["events"]})
@@ -153,7 +153,7 @@ def test_latest_slot_replaces_and_counts():
 
 
 def test_websocket_md_examples_are_valid_messages():
-    from gesturelets.app.streaming import FrameHeader, HelloMessage, SkeletonsMessage
+    from gesturelets.app.streaming.protocol import FrameHeader, HelloMessage, SkeletonsMessage
 
     examples = doc_examples()
     types = {e["type"] for e in examples}
@@ -591,7 +591,7 @@ def test_stream_client_skeleton_file_and_bad_token(live_server, tmp_path, capsys
 def test_model_switch_sends_the_events_the_old_model_held():
     # a gesture the old model has detected but holds until the rest of the gesture has been seen
     # (events are widened forwards) must reach the client when the model is switched, not be lost
-    from gesturelets.app.streaming import FrameProcessor, StreamConfig, _GestureRef
+    from gesturelets.app.streaming.processor import FrameProcessor, GestureRef, StreamConfig
     from gesturelets.inference.types import Person, TrackedPerson
     from gesturelets.recognition.model_io import load_default_model
     from gesturelets.recognition.online import OnlineDetector
@@ -615,7 +615,7 @@ def test_model_switch_sends_the_events_the_old_model_held():
         version = 1
 
         def gesture_model(self, model_id):
-            return _GestureRef(model_id="m", name="default", model=model, version=self.version)
+            return GestureRef(model_id="m", name="default", model=model, version=self.version)
     service = Service()
     proc = FrameProcessor(service, StreamConfig(pose_model="movenet"))
     people = lambda f: [TrackedPerson(track_id=0, person=Person(keypoints=kp[f], box=(0, 0, 1, 1), score=1.0))]  # noqa: E731
@@ -634,7 +634,7 @@ def test_model_switch_sends_the_events_the_old_model_held():
 def test_a_stream_started_while_the_detector_compiles_sends_skeletons_then_detects():
     # the first start after an install compiles the detector's kernels in the background: a stream
     # must not wait for it (skeletons flow, one warning) and detects gestures once it is done
-    from gesturelets.app.streaming import FrameProcessor, StreamConfig, _GestureRef
+    from gesturelets.app.streaming.processor import FrameProcessor, GestureRef, StreamConfig
     from gesturelets.inference.types import Person, TrackedPerson
     from gesturelets.recognition import online
     from gesturelets.recognition.model_io import load_default_model
@@ -643,7 +643,7 @@ def test_a_stream_started_while_the_detector_compiles_sends_skeletons_then_detec
 
     class Service:
         def gesture_model(self, model_id):
-            return _GestureRef(model_id="m", name="default", model=model, version=1)
+            return GestureRef(model_id="m", name="default", model=model, version=1)
     proc = FrameProcessor(Service(), StreamConfig(pose_model="movenet"))
     _, track = _gesture_stream()
     kp = np.asarray(track.keypoints, dtype=np.float32)

@@ -26,13 +26,14 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from gesturelets.app import metrics, streaming
+from gesturelets.app import metrics
 from gesturelets.app.routers import ROUTERS
 from gesturelets.app.active_model import ActiveModel
 from gesturelets.app.errors import UserError
 from gesturelets.app.jobs import JobHub, JobManager
 from gesturelets.app.settings import Settings
 from gesturelets.app.storage import NotFound, Storage, new_id
+from gesturelets.app.streaming.service import shutdown_streaming
 
 log = logging.getLogger("gesturelets.app")
 
@@ -136,7 +137,7 @@ async def lifespan(app: FastAPI):
         yield
     finally:
         try:
-            await streaming.shutdown_streaming(app)
+            await shutdown_streaming(app)
         except Exception:
             log.exception("stopping the streaming service failed")
         jobs.shutdown()

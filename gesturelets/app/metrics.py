@@ -1,6 +1,6 @@
 """Prometheus metric objects of the service: defined once here, imported by whoever updates them.
 
-The streaming side (``app/streaming.py``) updates the frame metrics; the job runner keeps the job
+The streaming side (``app/streaming/``) updates the frame metrics; the job runner keeps the job
 gauge current; ``GET /metrics`` renders :data:`REGISTRY` in the Prometheus text format.
 
 Usage from the streaming code::

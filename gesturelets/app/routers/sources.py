@@ -11,14 +11,10 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, Request, Response, WebSocket, status
 
 from gesturelets.app.deps import Auth
-from gesturelets.app.streaming import (
-    CLOSE_NOT_FOUND,
-    SourceCreate,
-    TooManySources,
-    SourceInfo,
-    authorize_websocket,
-    get_stream_service,
-)
+from gesturelets.app.streaming.protocol import CLOSE_NOT_FOUND
+from gesturelets.app.streaming.service import get_stream_service
+from gesturelets.app.streaming.session import authorize_websocket
+from gesturelets.app.streaming.sources import SourceCreate, SourceInfo, TooManySources
 from gesturelets.app.routers.common import errors
 
 router = APIRouter(tags=["sources"])

@@ -1,12 +1,13 @@
 """``/ws/stream``: the tablet's live stream (frames in, people + track ids + gesture events out).
 
-The protocol is in ``openapi/websocket.md``; the session logic in :mod:`gesturelets.app.streaming`.
+The protocol is in ``openapi/websocket.md``; the session logic in :mod:`gesturelets.app.streaming.session`.
 """
 from __future__ import annotations
 
 from fastapi import APIRouter, WebSocket
 
-from gesturelets.app.streaming import StreamSession, authorize_websocket, get_stream_service
+from gesturelets.app.streaming.service import get_stream_service
+from gesturelets.app.streaming.session import StreamSession, authorize_websocket
 
 router = APIRouter(tags=["streaming"])
 

@@ -1,0 +1,72 @@
+"""Binary frames of a stream: a JPEG's size from its header, and decoding at the size the pose model
+needs."""
+from __future__ import annotations
+
+import numpy as np
+
+
+class FrameDecodeError(ValueError):
+    """A binary frame that is neither JPEG nor PNG (or is truncated)."""
+
+
+_SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's frame header without decoding it; None if not a JPEG."""
+    n = len(data)
+    if n < 4 or data[0] != 0xFF or data[1] != 0xD8:
+        return None
+    i = 2
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # markers without a length
+            i += 2
+            continue
+        length = (data[i + 2] << 8) | data[i + 3]
+        if marker in _SOF_MARKERS:
+            if i + 9 > n:
+                return None
+            h = (data[i + 5] << 8) | data[i + 6]
+            w = (data[i + 7] << 8) | data[i + 8]
+            return (w, h) if w and h else None
+        i += 2 + length
+    return None
+
+
+def decode_frame(data: bytes, target: tuple[int, int] | None = None) -> tuple[np.ndarray, tuple[int, int]]:
+    """Decode a JPEG/PNG message into BGR; return (image, (original width, original height)).
+
+    Resize early: a JPEG much larger than the pose model's processing size ``target`` (W, H) is
+    decoded at 1/2, 1/4 or 1/8 scale by the JPEG decoder itself (never below what the model's
+    resize-to-fit would keep), which is far cheaper than decoding 1080p and shrinking it.
+    """
+    import cv2
+
+    if not data:
+        raise FrameDecodeError("empty binary frame: send a JPEG or PNG image")
+    buf = np.frombuffer(data, dtype=np.uint8)
+    flag = cv2.IMREAD_COLOR
+    size = jpeg_size(data)
+    if size is not None and target is not None:
+        w, h = size
+        fit = min(target[0] / w, target[1] / h)
+        for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
+                                (2, cv2.IMREAD_REDUCED_COLOR_2)):
+            if factor * fit <= 1.0:
+                flag = reduced
+                break
+    image = cv2.imdecode(buf, flag)
+    if image is None or image.size == 0:
+        head = data[:4].hex()
+        raise FrameDecodeError(
+            f"could not decode the binary frame ({len(data)} bytes, starting {head}): send a complete JPEG "
+            f"or PNG image")
+    if size is None:
+        size = (int(image.shape[1]), int(image.shape[0]))
+    return image, size

@@ -1,0 +1,203 @@
+"""The app-wide :class:`StreamService` (``app.state.streaming``, made on first use by
+:func:`get_stream_service`): the thread pool all per-frame work runs in, the pose models shared by
+every stream, the gesture model each stream detects with, the event log, the open sessions and the
+server-side sources."""
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from gesturelets.app import metrics
+from gesturelets.app.streaming.processor import GestureRef, StreamConfig
+from gesturelets.app.streaming.protocol import HelloMessage
+from gesturelets.app.streaming.sources import SourceManager
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
+    from starlette.datastructures import State
+
+    from gesturelets.app.settings import Settings
+    from gesturelets.app.streaming.session import StreamSession
+    from gesturelets.inference.models import PoseModel
+    from gesturelets.recognition.model_io import GestureModel
+
+log = logging.getLogger("gesturelets.app.streaming")
+
+
+class StreamService:
+    def __init__(self, settings: Settings, state: State | None = None, workers: int | None = None) -> None:
+        self.settings = settings
+        self.state = state  # app.state: active_model, storage (read on use; the app may set them later)
+        if workers is None:
+            workers = int(getattr(settings, "stream_workers", 0) or 0) or max(2, min(4, os.cpu_count() or 2))
+        self.workers = workers
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="gesturelets-stream")
+        self._pose_models: dict[str, PoseModel] = {}
+        self._pose_lock = threading.Lock()
+        self._gesture_cache: dict[str, GestureRef] = {}
+        self._gesture_lock = threading.Lock()
+        self._default_ref: GestureRef | None = None
+        self.sessions: set[StreamSession] = set()
+        self.sources = SourceManager(self)
+        self._closed = False
+
+    # -- models (blocking; call from the pool) -------------------------------------------------
+    @property
+    def default_pose_model(self) -> str:
+        return str(getattr(self.settings, "pose_model", None) or "movenet")
+
+    def pose_model(self, name: str) -> PoseModel:
+        with self._pose_lock:
+            model = self._pose_models.get(name)
+            if model is None:
+                from gesturelets.inference.models import load_pose_model
+                model = load_pose_model(name)
+                w, h = model.size
+                model(np.zeros((h, w, 3), dtype=np.uint8))  # warm up: the first run is several times slower
+                self._pose_models[name] = model
+            return model
+
+    def gesture_model(self, model_id: str | None) -> GestureRef | None:
+        """The pinned model ``model_id``, or the app's active one (None: no gesture model at all)."""
+        holder = getattr(self.state, "active_model", None) if self.state is not None else None
+        cur = holder.current if holder is not None else None
+        if model_id is None or (cur is not None and cur.model_id == model_id):
+            if cur is not None:
+                return GestureRef(cur.model_id, cur.name, cur.model, cur.version)
+            if holder is not None:
+                return None
+            return self._shipped_model()
+        with self._gesture_lock:
+            ref = self._gesture_cache.get(model_id)
+            if ref is None:
+                ref = GestureRef(model_id, model_id, self._load_stored_model(model_id), "pinned")
+                self._gesture_cache[model_id] = ref
+            return ref
+
+    def _shipped_model(self) -> GestureRef | None:
+        """Without an active-model holder (a bare app): the shipped default model, if there is one."""
+        with self._gesture_lock:
+            if self._default_ref is None:
+                try:
+                    from gesturelets.recognition.model_io import load_default_model
+                    model = load_default_model()
+                except Exception as e:  # noqa: BLE001 - no default model: poses only
+                    log.warning("no default gesture model (%s): streams report poses only", e)
+                    model = None
+                self._default_ref = GestureRef("default" if model is not None else None, "default", model, 0)
+            return self._default_ref if self._default_ref.model is not None else None
+
+    def _load_stored_model(self, model_id: str) -> GestureModel:
+        storage = getattr(self.state, "storage", None) if self.state is not None else None
+        if storage is None:
+            raise LookupError(f"unknown gesture model {model_id!r}")
+        from gesturelets.recognition.model_io import load_model
+        try:
+            storage.get_model(model_id)  # a known id (never a path from the client)
+        except Exception:  # noqa: BLE001 - NotFound
+            raise LookupError(f"unknown gesture model {model_id!r}: see GET /api/models") from None
+        return load_model(storage.model_dir(model_id))
+
+    def resolve_config(self, hello: HelloMessage, base: StreamConfig | None = None) -> tuple[StreamConfig, list]:
+        """Validate a hello/config message (blocking: may load models); raise ValueError with a message."""
+        from gesturelets.inference.models import POSE_MODEL_NAMES
+
+        fields = hello.model_fields_set
+        pose = hello.pose_model if "pose_model" in fields else (base.pose_model if base else None)
+        pose = pose or self.default_pose_model
+        if pose not in POSE_MODEL_NAMES:
+            raise ValueError(f"unknown pose model {pose!r}; known: {', '.join(POSE_MODEL_NAMES)}")
+        model_id = hello.model if "model" in fields else (base.model_id if base else None)
+        if model_id in ("active", ""):
+            model_id = None
+        gestures = hello.gestures if "gestures" in fields else (base.gestures if base else None)
+        min_p = hello.min_probability if "min_probability" in fields else (base.min_probability if base else 0.0)
+        try:
+            ref = self.gesture_model(model_id)
+        except LookupError as e:
+            raise ValueError(str(e)) from None
+        if gestures is not None:
+            if ref is None:
+                raise ValueError("no gesture model is active: activate one (POST /api/models/{id}/activate) "
+                                 "before asking for gestures")
+            from gesturelets.recognition.live import model_labels
+            known = model_labels(ref.model)
+            unknown = [g for g in gestures if g not in known]
+            if unknown:
+                raise ValueError(f"unknown gesture(s) {', '.join(map(repr, unknown))}; model "
+                                 f"{ref.model_id} knows: {', '.join(known)}")
+        self.pose_model(pose)  # load now: a bad weights file is an error here, not at the first frame
+        ignored = sorted(set(hello.model_extra or {}))
+        return StreamConfig(pose_model=pose, model_id=model_id, gestures=gestures, min_probability=min_p), ignored
+
+    def describe(self, config: StreamConfig) -> dict:
+        """The config part of a ``ready`` message (blocking-safe: models already loaded)."""
+        from gesturelets.recognition.live import model_labels
+
+        pose = self.pose_model(config.pose_model)
+        ref = self.gesture_model(config.model_id)
+        return {
+            "pose_model": config.pose_model,
+            "joint_set": pose.joint_set,
+            "size": list(pose.size),
+            "model": None if ref is None else {"id": ref.model_id, "name": ref.name,
+                                               "labels": model_labels(ref.model),
+                                               "follows_active": config.model_id is None},
+            "gestures": config.gestures,
+            "min_probability": config.min_probability,
+        }
+
+    # -- event log --------------------------------------------------------------------------------
+    def record_events(self, events: list[dict], origin: str, model_id: str | None = None) -> None:
+        """Count the events and write them to the event log (blocking; runs in the pool)."""
+        for ev in events:
+            metrics.GESTURE_EVENTS.labels(label=str(ev.get("label"))).inc()
+        storage = getattr(self.state, "storage", None) if self.state is not None else None
+        add = getattr(storage, "add_events", None)
+        if add is None or not events:
+            return
+        try:
+            add(events, source=origin, model_id=model_id)
+        except Exception:  # noqa: BLE001 - the event log must never break a stream
+            log.exception("could not write %d gesture events to the event log", len(events))
+
+    def submit_events(self, events: list[dict], origin: str, model_id: str | None = None) -> None:
+        if events and not self._closed:
+            try:
+                self.pool.submit(self.record_events, events, origin, model_id)
+            except RuntimeError:  # pool shut down
+                pass
+
+    # -- lifecycle ----------------------------------------------------------------------------------
+    async def aclose(self) -> None:
+        self._closed = True
+        await self.sources.aclose()
+        for session in list(self.sessions):
+            session.stop()
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def get_stream_service(app: FastAPI) -> StreamService:
+    """The app's :class:`StreamService`, made on first use from ``app.state.settings``."""
+    svc = getattr(app.state, "streaming", None)
+    if svc is None:
+        settings = getattr(app.state, "settings", None)
+        if settings is None:
+            from gesturelets.app.settings import Settings
+            settings = Settings()
+        svc = StreamService(settings, state=app.state)
+        app.state.streaming = svc
+    return svc
+
+
+async def shutdown_streaming(app: FastAPI) -> None:
+    """Stop every source and stream of ``app`` (call from the app's lifespan on shutdown)."""
+    svc = getattr(app.state, "streaming", None)
+    if svc is not None:
+        await svc.aclose()
+        app.state.streaming = None
