@@ -1,40 +1,61 @@
-"""FastAPI dependencies: settings, storage, jobs, the active model, and bearer-token auth."""
+"""FastAPI dependencies: settings, storage, jobs, the active model, the streaming service, and
+bearer-token auth. Routers take them as annotated parameters (``storage: StorageDep``) and guard
+mutating endpoints with ``dependencies=[Auth]``."""
 from __future__ import annotations
 
 import secrets
+from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.requests import HTTPConnection
 
 from gesturelets.app.active_model import ActiveModel
-from gesturelets.app.jobs import JobManager
+from gesturelets.app.jobs import JobHub, JobManager
 from gesturelets.app.settings import Settings, is_loopback
 from gesturelets.app.storage import Storage
+from gesturelets.app.streaming.service import StreamService, get_stream_service
 
 bearer = HTTPBearer(auto_error=False, description="GESTURE_API_TOKEN; required on every mutating endpoint "
                                                   "when the server has a token")
 
 
-def get_settings(request: Request) -> Settings:
-    return request.app.state.settings
+def get_settings(conn: HTTPConnection) -> Settings:
+    return conn.app.state.settings
 
 
-def get_storage(request: Request) -> Storage:
-    storage = getattr(request.app.state, "storage", None)
+def get_storage(conn: HTTPConnection) -> Storage:
+    storage = getattr(conn.app.state, "storage", None)
     if storage is None:
         raise HTTPException(503, "the service is starting up; try again in a moment")
     return storage
 
 
-def get_jobs(request: Request) -> JobManager:
-    jobs = getattr(request.app.state, "jobs", None)
+def get_jobs(conn: HTTPConnection) -> JobManager:
+    jobs = getattr(conn.app.state, "jobs", None)
     if jobs is None:
         raise HTTPException(503, "the service is starting up; try again in a moment")
     return jobs
 
 
-def get_active_model(request: Request) -> ActiveModel:
-    return request.app.state.active_model
+def get_job_hub(conn: HTTPConnection) -> JobHub:
+    return conn.app.state.job_hub
+
+
+def get_active_model(conn: HTTPConnection) -> ActiveModel:
+    return conn.app.state.active_model
+
+
+def get_streaming(conn: HTTPConnection) -> StreamService:
+    return get_stream_service(conn.app)
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StorageDep = Annotated[Storage, Depends(get_storage)]
+JobsDep = Annotated[JobManager, Depends(get_jobs)]
+JobHubDep = Annotated[JobHub, Depends(get_job_hub)]
+ActiveModelDep = Annotated[ActiveModel, Depends(get_active_model)]
+StreamServiceDep = Annotated[StreamService, Depends(get_streaming)]
 
 
 def token_matches(settings: Settings, presented: str | None) -> bool:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from gesturelets.app import metrics
-from gesturelets.app.storage import Storage
+from gesturelets.app.storage import JobRecord, Storage
 
 log = logging.getLogger("gesturelets.jobs")
 #: Worker processes come from a clean "forkserver" (never a fork of the threaded server) that has
@@ -58,7 +58,7 @@ class JobHub:
         with self._lock:
             self._subs = [(lp, qq) for lp, qq in self._subs if qq is not q]
 
-    def publish(self, job: dict) -> None:
+    def publish(self, job: JobRecord) -> None:
         with self._lock:
             subs = list(self._subs)
         for loop, q in subs:
@@ -121,8 +121,8 @@ class JobManager:
         self._queues[lane_of(spec.task)].put(spec)
         self._publish(self.storage.get_job(spec.job_id))
 
-    def cancel(self, job_id: str) -> dict:
-        """Cancel a queued or running job; returns the job row (state may still be 'running' for a
+    def cancel(self, job_id: str) -> JobRecord:
+        """Cancel a queued or running job; returns the job (state may still be 'running' for a
         moment while the worker stops)."""
         with self._lock:
             spec = self._queued.pop(job_id, None)
@@ -170,7 +170,7 @@ class JobManager:
             t.join(max(0.1, deadline - time.monotonic()))
 
     # -- internals ------------------------------------------------------------------------------------
-    def _publish(self, job: dict) -> None:
+    def _publish(self, job: JobRecord) -> None:
         self.hub.publish(job)
 
     def _loop(self, q: "queue.Queue[JobSpec | None]") -> None:

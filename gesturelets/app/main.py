@@ -90,15 +90,15 @@ def install_default_model(storage: Storage, settings: Settings) -> str | None:
 
 
 def load_active_model(storage: Storage, holder: ActiveModel) -> None:
-    row = storage.active_model_row()
-    if row is None:
+    active = storage.active_model()
+    if active is None:
         return
     try:
         from gesturelets.recognition.model_io import load_model
-        holder.set(row["id"], row["name"], load_model(storage.model_dir(row["id"])))
-        log.info("active gesture model: %s (%s)", row["name"], row["id"])
+        holder.set(active.id, active.name, load_model(storage.model_dir(active.id)))
+        log.info("active gesture model: %s (%s)", active.name, active.id)
     except Exception as e:  # keep serving: streams run without gesture detection, the dashboard shows why
-        log.error("could not load the active gesture model %s: %s; activate another one", row["id"], e)
+        log.error("could not load the active gesture model %s: %s; activate another one", active.id, e)
 
 
 def warm_up_detector(holder: ActiveModel) -> threading.Thread | None:

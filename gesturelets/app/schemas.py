@@ -1,10 +1,16 @@
-"""Request and response models of the REST API (separate from the storage rows)."""
+"""Request and response models of the REST API (separate from the storage records they are made
+from: ``Model.of(record)``)."""
 from __future__ import annotations
 
+from dataclasses import asdict
 from datetime import datetime, timezone
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+if TYPE_CHECKING:
+    from gesturelets.app.storage import (ClipRecord, DatasetRecord, EvaluationRecord, EventRecord, JobRecord,
+                                         ModelRecord)
 
 JobKind = Literal["extract", "train", "evaluate"]
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -61,10 +67,10 @@ class Job(BaseModel):
     updated_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Job":
-        return cls(id=row["id"], kind=row["kind"], state=row["state"], progress=min(max(row["progress"], 0.0), 1.0),
-                   message=row["message"] or "", error=row["error"], result=row["result"],
-                   target_id=row.get("target_id"), created_at=ts(row["created_at"]), updated_at=ts(row["updated_at"]))
+    def of(cls, job: JobRecord) -> "Job":
+        return cls(id=job.id, kind=job.kind, state=job.state, progress=min(max(job.progress, 0.0), 1.0),
+                   message=job.message or "", error=job.error, result=job.result,
+                   target_id=job.target_id, created_at=ts(job.created_at), updated_at=ts(job.updated_at))
 
 
 class Clip(BaseModel):
@@ -86,12 +92,12 @@ class Clip(BaseModel):
     created_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Clip":
-        return cls(id=row["id"], name=row["name"], kind=row["kind"], state=row["state"],
-                   progress=min(max(row["progress"] or 0.0, 0.0), 1.0), error=row["error"], frames=row["frames"],
-                   fps=row["fps"], width=row["width"], height=row["height"], joint_set=row["joint_set"],
-                   tracks=row["tracks"] or [], has_video=bool(row["has_video"]), segments=len(row["segments"] or []),
-                   job_id=row["job_id"], created_at=ts(row["created_at"]))
+    def of(cls, clip: ClipRecord) -> "Clip":
+        return cls(id=clip.id, name=clip.name, kind=clip.kind, state=clip.state,
+                   progress=min(max(clip.progress or 0.0, 0.0), 1.0), error=clip.error, frames=clip.frames,
+                   fps=clip.fps, width=clip.width, height=clip.height, joint_set=clip.joint_set,
+                   tracks=clip.tracks or [], has_video=clip.has_video, segments=len(clip.segments or []),
+                   job_id=clip.job_id, created_at=ts(clip.created_at))
 
 
 class ClipUpload(BaseModel):
@@ -143,9 +149,10 @@ class Dataset(BaseModel):
     updated_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Dataset":
-        return cls(id=row["id"], name=row["name"], clips=[DatasetClip(**c) for c in row["clips"]],
-                   created_at=ts(row["created_at"]), updated_at=ts(row["updated_at"]))
+    def of(cls, dataset: DatasetRecord) -> "Dataset":
+        return cls(id=dataset.id, name=dataset.name,
+                   clips=[DatasetClip(clip_id=c.clip_id, split=c.split) for c in dataset.clips],
+                   created_at=ts(dataset.created_at), updated_at=ts(dataset.updated_at))
 
 
 class DatasetImport(BaseModel):
@@ -225,11 +232,11 @@ class Evaluation(BaseModel):
     created_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Evaluation":
-        return cls(id=row["id"], model_id=row["model_id"], dataset_id=row["dataset_id"], protocol=row["protocol"],
-                   state=row["state"], progress=min(max(row["progress"], 0.0), 1.0), error=row["error"],
-                   job_id=row["job_id"], params=row["params"] or {}, result=row["result"],
-                   created_at=ts(row["created_at"]))
+    def of(cls, ev: EvaluationRecord) -> "Evaluation":
+        return cls(id=ev.id, model_id=ev.model_id, dataset_id=ev.dataset_id, protocol=ev.protocol,
+                   state=ev.state, progress=min(max(ev.progress, 0.0), 1.0), error=ev.error,
+                   job_id=ev.job_id, params=ev.params or {}, result=ev.result,
+                   created_at=ts(ev.created_at))
 
 
 class Model(BaseModel):
@@ -247,11 +254,11 @@ class Model(BaseModel):
     created_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Model":
-        return cls(id=row["id"], name=row["name"], origin=row["origin"], active=bool(row["active"]),
-                   labels=[str(x) for x in row["labels"] or []], joint_set=row["joint_set"],
-                   params=row["params"] or {}, summary=row["summary"] or {}, metrics=row["metrics"] or {},
-                   dataset_id=row["dataset_id"], job_id=row["job_id"], created_at=ts(row["created_at"]))
+    def of(cls, model: ModelRecord) -> "Model":
+        return cls(id=model.id, name=model.name, origin=model.origin, active=model.active,
+                   labels=[str(x) for x in model.labels or []], joint_set=model.joint_set,
+                   params=model.params or {}, summary=model.summary or {}, metrics=model.metrics or {},
+                   dataset_id=model.dataset_id, job_id=model.job_id, created_at=ts(model.created_at))
 
 
 class Event(BaseModel):
@@ -268,5 +275,5 @@ class Event(BaseModel):
     probability: float | None
 
     @classmethod
-    def of(cls, row: dict) -> "Event":
-        return cls(**{**row, "time": ts(row["time"])})
+    def of(cls, event: EventRecord) -> "Event":
+        return cls(**{**asdict(event), "time": ts(event.time)})

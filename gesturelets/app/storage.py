@@ -10,6 +10,10 @@ Layout::
 Files are written under ``tmp/`` (or as ``.name.tmp``) and renamed into place, so nothing
 half-written is ever visible; a restart empties ``tmp/`` and marks interrupted jobs failed.
 
+Reads return frozen records (:class:`JobRecord`, :class:`ClipRecord`, :class:`DatasetRecord`,
+:class:`ModelRecord`, :class:`EvaluationRecord`, :class:`EventRecord`): a row's columns, JSON columns
+decoded. The REST API's request and response models (``app/schemas.py``) are made from them.
+
 The streaming side writes detections through :meth:`Storage.add_events`.
 """
 from __future__ import annotations
@@ -22,6 +26,7 @@ import sqlite3
 import threading
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
@@ -76,6 +81,114 @@ class NotFound(KeyError):
 
     def __str__(self) -> str:
         return self.args[0]
+
+
+@dataclass(frozen=True)
+class JobRecord:
+    id: str
+    kind: str
+    state: str
+    progress: float
+    message: str
+    error: str | None
+    result: dict | None
+    params: dict
+    target_id: str | None
+    created_at: float
+    updated_at: float
+
+
+@dataclass(frozen=True)
+class ClipRecord:
+    id: str
+    name: str
+    kind: str
+    state: str
+    progress: float
+    error: str | None
+    frames: int | None
+    fps: float | None
+    width: int | None
+    height: int | None
+    joint_set: str | None
+    space: str | None
+    tracks: list[dict]  # [{id, start, end}]
+    has_video: bool
+    upload_file: str | None
+    upload_format: str | None
+    segments: list[dict]  # [{track, label, start, end}]
+    job_id: str | None
+    meta: dict
+    created_at: float
+
+    @classmethod
+    def of(cls, row: dict) -> "ClipRecord":
+        return cls(**{**row, "has_video": bool(row["has_video"])})
+
+
+@dataclass(frozen=True)
+class DatasetClipRecord:
+    clip_id: str
+    split: str
+
+
+@dataclass(frozen=True)
+class DatasetRecord:
+    id: str
+    name: str
+    clips: tuple[DatasetClipRecord, ...]
+    created_at: float
+    updated_at: float
+
+
+@dataclass(frozen=True)
+class ModelRecord:
+    id: str
+    name: str
+    origin: str
+    labels: list[str]
+    joint_set: str | None
+    params: dict
+    summary: dict
+    metrics: dict
+    dataset_id: str | None
+    job_id: str | None
+    active: bool
+    created_at: float
+
+    @classmethod
+    def of(cls, row: dict) -> "ModelRecord":
+        return cls(**{**row, "active": bool(row["active"])})
+
+
+@dataclass(frozen=True)
+class EvaluationRecord:
+    id: str
+    model_id: str
+    dataset_id: str
+    protocol: str
+    params: dict
+    job_id: str
+    result: dict | None
+    created_at: float
+    state: str  # of its job
+    progress: float
+    error: str | None
+
+
+@dataclass(frozen=True)
+class EventRecord:
+    id: int
+    time: float
+    source: str | None
+    model_id: str | None
+    track: int
+    label: str
+    start: int
+    end: int
+    emitted: int
+    score: float | None
+    probability: float | None
 
 
 def new_id(prefix: str = "") -> str:
@@ -200,7 +313,8 @@ class Storage:
 
     # -- jobs -----------------------------------------------------------------------------------------
     def create_job(self, kind: str, params: dict | None = None, target_id: str | None = None,
-                   message: str = "queued", c: sqlite3.Connection | None = None) -> dict:
+                   message: str = "queued", c: sqlite3.Connection | None = None) -> str:
+        """A queued job (in transaction ``c`` when given); returns its id."""
         now = time.time()
         job_id = new_id("j")
         sql = ("INSERT INTO jobs(id, kind, state, progress, message, params, target_id, created_at, updated_at) "
@@ -211,15 +325,15 @@ class Storage:
         else:
             with self.tx() as cc:
                 cc.execute(sql, args)
-        return self.get_job(job_id) if c is None else {"id": job_id}
+        return job_id
 
-    def get_job(self, job_id: str) -> dict:
+    def get_job(self, job_id: str) -> JobRecord:
         row = self._one("SELECT * FROM jobs WHERE id=?", (job_id,))
         if row is None:
             raise NotFound("job", job_id)
-        return row
+        return JobRecord(**row)
 
-    def list_jobs(self, state: str | None = None, kind: str | None = None, limit: int = 200) -> list[dict]:
+    def list_jobs(self, state: str | None = None, kind: str | None = None, limit: int = 200) -> list[JobRecord]:
         sql, args = "SELECT * FROM jobs WHERE 1=1", []
         if state:
             sql += " AND state=?"
@@ -229,9 +343,9 @@ class Storage:
             args.append(kind)
         sql += " ORDER BY created_at DESC, id LIMIT ?"
         args.append(limit)
-        return self._all(sql, args)
+        return [JobRecord(**r) for r in self._all(sql, args)]
 
-    def update_job(self, job_id: str, **fields: Any) -> dict:
+    def update_job(self, job_id: str, **fields: Any) -> JobRecord:
         if not fields:
             return self.get_job(job_id)
         fields["updated_at"] = time.time()
@@ -251,15 +365,15 @@ class Storage:
         return self.clips_dir / clip_id
 
     def create_clip_with_job(self, clip_id: str, name: str, kind: str, upload_file: str, upload_format: str,
-                             job_params: dict) -> tuple[dict, dict]:
+                             job_params: dict) -> tuple[ClipRecord, JobRecord]:
         now = time.time()
         with self.tx() as c:
-            job = self.create_job("extract", job_params, target_id=clip_id, c=c)
+            job_id = self.create_job("extract", job_params, target_id=clip_id, c=c)
             c.execute("INSERT INTO clips(id, name, kind, state, progress, has_video, upload_file, upload_format, "
                       "job_id, created_at) VALUES (?,?,?,?,?,?,?,?,?,?)",
                       (clip_id, name, kind, "pending", 0.0, int(kind == "video"), upload_file, upload_format,
-                       job["id"], now))
-        return self.get_clip(clip_id), self.get_job(job["id"])
+                       job_id, now))
+        return self.get_clip(clip_id), self.get_job(job_id)
 
     def insert_ready_clip(self, c: sqlite3.Connection, clip_id: str, name: str, summary: dict,
                           segments: list[dict], meta: dict | None = None, upload_format: str = "skeleton-sequence",
@@ -272,20 +386,20 @@ class Storage:
                    dump_json(summary["tracks"]), 0, None, upload_format, dump_json(segments), job_id, dump_json(meta or {}),
                    time.time()))
 
-    def get_clip(self, clip_id: str) -> dict:
+    def get_clip(self, clip_id: str) -> ClipRecord:
         row = self._one("SELECT * FROM clips WHERE id=?", (clip_id,))
         if row is None:
             raise NotFound("clip", clip_id)
-        return row
+        return ClipRecord.of(row)
 
-    def list_clips(self, state: str | None = None, limit: int = 1000, offset: int = 0) -> list[dict]:
+    def list_clips(self, state: str | None = None, limit: int = 1000, offset: int = 0) -> list[ClipRecord]:
         sql, args = "SELECT * FROM clips", []
         if state:
             sql += " WHERE state=?"
             args.append(state)
         sql += " ORDER BY created_at DESC, id LIMIT ? OFFSET ?"
         args += [limit, offset]
-        return self._all(sql, args)
+        return [ClipRecord.of(r) for r in self._all(sql, args)]
 
     def clips_exist(self, clip_ids: Iterable[str]) -> list[str]:
         """The ids among ``clip_ids`` that have no clip."""
@@ -322,22 +436,19 @@ class Storage:
         _remove_tree(self.clip_dir(clip_id), self.tmp_dir)
 
     # -- datasets -------------------------------------------------------------------------------------
-    def _dataset_clips(self, dataset_id: str) -> list[dict]:
-        return self._all("SELECT clip_id, split FROM dataset_clips WHERE dataset_id=? ORDER BY position",
-                         (dataset_id,))
+    def _dataset(self, row: dict) -> DatasetRecord:
+        clips = self._all("SELECT clip_id, split FROM dataset_clips WHERE dataset_id=? ORDER BY position",
+                          (row["id"],))
+        return DatasetRecord(**row, clips=tuple(DatasetClipRecord(**c) for c in clips))
 
-    def get_dataset(self, dataset_id: str) -> dict:
+    def get_dataset(self, dataset_id: str) -> DatasetRecord:
         row = self._one("SELECT * FROM datasets WHERE id=?", (dataset_id,))
         if row is None:
             raise NotFound("dataset", dataset_id)
-        row["clips"] = self._dataset_clips(dataset_id)
-        return row
+        return self._dataset(row)
 
-    def list_datasets(self) -> list[dict]:
-        rows = self._all("SELECT * FROM datasets ORDER BY created_at DESC, id")
-        for r in rows:
-            r["clips"] = self._dataset_clips(r["id"])
-        return rows
+    def list_datasets(self) -> list[DatasetRecord]:
+        return [self._dataset(r) for r in self._all("SELECT * FROM datasets ORDER BY created_at DESC, id")]
 
     def _write_dataset_clips(self, c: sqlite3.Connection, dataset_id: str, clips: list[dict]) -> None:
         c.execute("DELETE FROM dataset_clips WHERE dataset_id=?", (dataset_id,))
@@ -360,7 +471,7 @@ class Storage:
                 run(cc)
         return dataset_id
 
-    def replace_dataset(self, dataset_id: str, name: str | None, clips: list[dict] | None) -> dict:
+    def replace_dataset(self, dataset_id: str, name: str | None, clips: list[dict] | None) -> DatasetRecord:
         with self.tx() as c:
             if c.execute("SELECT 1 FROM datasets WHERE id=?", (dataset_id,)).fetchone() is None:
                 raise NotFound("dataset", dataset_id)
@@ -393,17 +504,18 @@ class Storage:
             with self.tx() as cc:
                 cc.execute(sql, args)
 
-    def get_model(self, model_id: str) -> dict:
+    def get_model(self, model_id: str) -> ModelRecord:
         row = self._one("SELECT * FROM models WHERE id=?", (model_id,))
         if row is None:
             raise NotFound("model", model_id)
-        return row
+        return ModelRecord.of(row)
 
-    def list_models(self) -> list[dict]:
-        return self._all("SELECT * FROM models ORDER BY created_at DESC, id")
+    def list_models(self) -> list[ModelRecord]:
+        return [ModelRecord.of(r) for r in self._all("SELECT * FROM models ORDER BY created_at DESC, id")]
 
-    def active_model_row(self) -> dict | None:
-        return self._one("SELECT * FROM models WHERE active=1")
+    def active_model(self) -> ModelRecord | None:
+        row = self._one("SELECT * FROM models WHERE active=1")
+        return None if row is None else ModelRecord.of(row)
 
     def set_active_model(self, model_id: str) -> None:
         with self.tx() as c:
@@ -429,25 +541,25 @@ class Storage:
 
     # -- evaluations ----------------------------------------------------------------------------------
     def create_evaluation_with_job(self, model_id: str, dataset_id: str, protocol: str, params: dict,
-                                   job_params: dict) -> tuple[dict, dict]:
+                                   job_params: dict) -> tuple[EvaluationRecord, JobRecord]:
         ev_id = new_id("e")
         with self.tx() as c:
-            job = self.create_job("evaluate", {**job_params, "evaluation_id": ev_id}, target_id=ev_id, c=c)
+            job_id = self.create_job("evaluate", {**job_params, "evaluation_id": ev_id}, target_id=ev_id, c=c)
             c.execute("INSERT INTO evaluations(id, model_id, dataset_id, protocol, params, job_id, created_at) "
-                      "VALUES (?,?,?,?,?,?,?)", (ev_id, model_id, dataset_id, protocol, dump_json(params), job["id"],
+                      "VALUES (?,?,?,?,?,?,?)", (ev_id, model_id, dataset_id, protocol, dump_json(params), job_id,
                                                  time.time()))
-        return self.get_evaluation(ev_id), self.get_job(job["id"])
+        return self.get_evaluation(ev_id), self.get_job(job_id)
 
     _EVAL_SQL = ("SELECT e.*, j.state AS state, j.progress AS progress, j.error AS error FROM evaluations e "
                  "JOIN jobs j ON j.id = e.job_id")
 
-    def get_evaluation(self, ev_id: str) -> dict:
+    def get_evaluation(self, ev_id: str) -> EvaluationRecord:
         row = self._one(self._EVAL_SQL + " WHERE e.id=?", (ev_id,))
         if row is None:
             raise NotFound("evaluation", ev_id)
-        return row
+        return EvaluationRecord(**row)
 
-    def list_evaluations(self, model_id: str | None = None, dataset_id: str | None = None) -> list[dict]:
+    def list_evaluations(self, model_id: str | None = None, dataset_id: str | None = None) -> list[EvaluationRecord]:
         sql, args = self._EVAL_SQL + " WHERE 1=1", []
         if model_id:
             sql += " AND e.model_id=?"
@@ -455,7 +567,7 @@ class Storage:
         if dataset_id:
             sql += " AND e.dataset_id=?"
             args.append(dataset_id)
-        return self._all(sql + " ORDER BY e.created_at DESC, e.id", args)
+        return [EvaluationRecord(**r) for r in self._all(sql + " ORDER BY e.created_at DESC, e.id", args)]
 
     def set_evaluation_result(self, ev_id: str, result: dict) -> None:
         with self.tx() as c:
@@ -486,7 +598,7 @@ class Storage:
 
     def list_events(self, since: float | None = None, until: float | None = None, track: int | None = None,
                     label: str | None = None, source: str | None = None, after_id: int | None = None,
-                    limit: int = 100) -> list[dict]:
+                    limit: int = 100) -> list[EventRecord]:
         sql, args = "SELECT * FROM events WHERE 1=1", []
         for cond, val in (("time >= ?", since), ("time < ?", until), ("track = ?", track), ("label = ?", label),
                           ("source = ?", source), ("id > ?", after_id)):
@@ -495,7 +607,7 @@ class Storage:
                 args.append(val)
         sql += " ORDER BY id DESC LIMIT ?"
         args.append(limit)
-        return self._all(sql, args)
+        return [EventRecord(**r) for r in self._all(sql, args)]
 
 
 def _mkdtemp(parent: Path, prefix: str) -> str:

@@ -7,15 +7,15 @@ import os
 import shutil
 from pathlib import Path
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse
 from starlette.responses import MalformedRangeHeader, RangeNotSatisfiable
 
-from gesturelets.app.deps import Auth, get_jobs, get_settings, get_storage
+from gesturelets.app.deps import Auth, JobsDep, SettingsDep, StorageDep
 from gesturelets.app.jobs import JobManager, JobSpec
 from gesturelets.app.schemas import Clip, ClipUpload, Job
 from gesturelets.app.settings import Settings
-from gesturelets.app.storage import NotFound, Storage, new_id
+from gesturelets.app.storage import ClipRecord, NotFound, Storage, new_id
 from gesturelets.app.uploads import multipart_body_schema, receive_upload
 from gesturelets.app.worker import SKELETON_FORMATS, VIDEO_EXTENSIONS, upload_format
 from gesturelets.app.routers.common import errors
@@ -34,7 +34,7 @@ def start_extraction(storage: Storage, jobs: JobManager, settings: Settings, cli
                      fmt: str) -> None:
     work = storage.new_tmp_dir(f"extract-{clip_id}-")
     clip_dir = storage.clip_dir(clip_id)
-    job_id = storage.get_clip(clip_id)["job_id"]
+    job_id = storage.get_clip(clip_id).job_id
 
     def on_progress(frac: float, message: str) -> None:
         storage.update_clip(clip_id, state="extracting", progress=frac)
@@ -68,8 +68,7 @@ def start_extraction(storage: Storage, jobs: JobManager, settings: Settings, cli
              responses=errors(400, 401, 413, 415),
              openapi_extra=multipart_body_schema(ACCEPTED),
              summary="Upload a video or skeleton file; extraction runs as a background job")
-async def upload_clip(request: Request, settings: Settings = Depends(get_settings),
-                      storage: Storage = Depends(get_storage), jobs: JobManager = Depends(get_jobs)) -> ClipUpload:
+async def upload_clip(request: Request, settings: SettingsDep, storage: StorageDep, jobs: JobsDep) -> ClipUpload:
     up = await receive_upload(request, storage.tmp_dir, settings.max_upload_bytes, _accept, ACCEPTED)
     if up.size == 0:
         up.discard()
@@ -81,50 +80,49 @@ async def upload_clip(request: Request, settings: Settings = Depends(get_setting
         dest = clip_dir / up.filename
         os.replace(up.path, dest)
         kind = "video" if up.kind == "video" else "skeletons"
-        clip, job = storage.create_clip_with_job(clip_id, Path(up.filename).stem or up.filename, kind, up.filename,
-                                                 up.kind, {"clip_id": clip_id, "format": up.kind})
+        _, job = storage.create_clip_with_job(clip_id, Path(up.filename).stem or up.filename, kind, up.filename,
+                                              up.kind, {"clip_id": clip_id, "format": up.kind})
     except BaseException:
         up.discard()
         shutil.rmtree(clip_dir, ignore_errors=True)
         raise
     start_extraction(storage, jobs, settings, clip_id, dest, up.kind)
-    return ClipUpload(clip=Clip.of(storage.get_clip(clip_id)), job=Job.of(storage.get_job(job["id"])))
+    return ClipUpload(clip=Clip.of(storage.get_clip(clip_id)), job=Job.of(storage.get_job(job.id)))
 
 
 @router.get("", response_model=list[Clip], summary="List clips (newest first)")
-def list_clips(state: str | None = Query(None, pattern="^(pending|extracting|ready|failed)$"),
-               limit: int = Query(1000, ge=1, le=10000), offset: int = Query(0, ge=0, le=10 ** 9),
-               storage: Storage = Depends(get_storage)) -> list[Clip]:
+def list_clips(storage: StorageDep, state: str | None = Query(None, pattern="^(pending|extracting|ready|failed)$"),
+               limit: int = Query(1000, ge=1, le=10000), offset: int = Query(0, ge=0, le=10 ** 9)) -> list[Clip]:
     return [Clip.of(r) for r in storage.list_clips(state, limit, offset)]
 
 
 @router.get("/{clip_id}", response_model=Clip, responses=errors(404))
-def get_clip(clip_id: str, storage: Storage = Depends(get_storage)) -> Clip:
+def get_clip(clip_id: str, storage: StorageDep) -> Clip:
     return Clip.of(storage.get_clip(clip_id))
 
 
 @router.delete("/{clip_id}", status_code=204, dependencies=[Auth], responses=errors(401, 404),
                summary="Delete a clip, its files and labels (its extraction job is cancelled)")
-def delete_clip(clip_id: str, storage: Storage = Depends(get_storage), jobs: JobManager = Depends(get_jobs)) -> Response:
+def delete_clip(clip_id: str, storage: StorageDep, jobs: JobsDep) -> Response:
     clip = storage.get_clip(clip_id)
-    if clip["state"] in ("pending", "extracting") and clip["job_id"]:
-        jobs.cancel(clip["job_id"])
+    if clip.state in ("pending", "extracting") and clip.job_id:
+        jobs.cancel(clip.job_id)
     storage.delete_clip(clip_id)
     return Response(status_code=204)
 
 
-def ensure_ready(clip: dict) -> None:
-    if clip["state"] != "ready":
-        extra = f": {clip['error']}" if clip["state"] == "failed" and clip["error"] else \
-            "; wait for its extraction job to finish" if clip["state"] != "failed" else ""
-        raise HTTPException(409, f"clip {clip['id']} is {clip['state']}, not ready{extra}")
+def ensure_ready(clip: ClipRecord) -> None:
+    if clip.state != "ready":
+        extra = f": {clip.error}" if clip.state == "failed" and clip.error else \
+            "; wait for its extraction job to finish" if clip.state != "failed" else ""
+        raise HTTPException(409, f"clip {clip.id} is {clip.state}, not ready{extra}")
 
 
 @router.get("/{clip_id}/skeletons", responses={**errors(404, 409), 200: {
     "description": "skeleton-sequence/1 JSON document (segments = the clip's current labels)",
     "content": {"application/json": {"schema": {"type": "object"}}}}},
     summary="Download the skeletons as a skeleton-sequence file")
-def get_skeletons(clip_id: str, storage: Storage = Depends(get_storage)) -> Response:
+def get_skeletons(clip_id: str, storage: StorageDep) -> Response:
     clip = storage.get_clip(clip_id)
     ensure_ready(clip)
     path = storage.clip_dir(clip_id) / "skeletons.json"
@@ -132,8 +130,8 @@ def get_skeletons(clip_id: str, storage: Storage = Depends(get_storage)) -> Resp
         doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise HTTPException(404, f"clip {clip_id} has no skeleton file on disk; upload it again") from None
-    doc["segments"] = clip["segments"]
-    name = Path(clip["name"]).stem or clip_id
+    doc["segments"] = clip.segments
+    name = Path(clip.name).stem or clip_id
     return Response(json.dumps(doc, separators=(",", ":")), media_type="application/json",
                     headers={"Content-Disposition": f'inline; filename="{_ascii(name)}.skeletons.json"'})
 
@@ -145,11 +143,11 @@ def _ascii(s: str) -> str:
 @router.get("/{clip_id}/video", responses={**errors(400, 404, 416), 200: {"description": "the uploaded video",
             "content": {"video/mp4": {}}}, 206: {"description": "the requested byte range"}},
             summary="Download the uploaded video (HTTP Range requests supported for seeking)")
-def get_video(clip_id: str, request: Request, storage: Storage = Depends(get_storage)) -> Response:
+def get_video(clip_id: str, request: Request, storage: StorageDep) -> Response:
     clip = storage.get_clip(clip_id)
-    if not clip["has_video"] or not clip["upload_file"]:
-        raise HTTPException(404, f"clip {clip_id} has no video (it was uploaded as {clip['upload_format']})")
-    path = storage.clip_dir(clip_id) / clip["upload_file"]
+    if not clip.has_video or not clip.upload_file:
+        raise HTTPException(404, f"clip {clip_id} has no video (it was uploaded as {clip.upload_format})")
+    path = storage.clip_dir(clip_id) / clip.upload_file
     if not path.is_file():
         raise HTTPException(404, f"the video of clip {clip_id} is missing on disk")
     media = mimetypes.guess_type(path.name)[0] or "application/octet-stream"

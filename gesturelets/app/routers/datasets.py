@@ -6,10 +6,10 @@ import random
 import shutil
 from pathlib import Path
 
-from fastapi import APIRouter, Depends, HTTPException, Response
+from fastapi import APIRouter, HTTPException, Response
 
-from gesturelets.app.deps import Auth, get_jobs, get_settings, get_storage
-from gesturelets.app.jobs import JobManager, JobSpec
+from gesturelets.app.deps import Auth, JobsDep, SettingsDep, StorageDep
+from gesturelets.app.jobs import JobSpec
 from gesturelets.app.schemas import Dataset, DatasetClip, DatasetImport, DatasetImportStarted, DatasetIn, DatasetUpdate, Job
 from gesturelets.app.settings import Settings
 from gesturelets.app.storage import Storage, new_id
@@ -31,24 +31,24 @@ def _check_clips(storage: Storage, clips: list[DatasetClip]) -> list[dict]:
 
 
 @router.get("", response_model=list[Dataset])
-def list_datasets(storage: Storage = Depends(get_storage)) -> list[Dataset]:
+def list_datasets(storage: StorageDep) -> list[Dataset]:
     return [Dataset.of(r) for r in storage.list_datasets()]
 
 
 @router.post("", status_code=201, response_model=Dataset, dependencies=[Auth], responses=errors(401, 422))
-def create_dataset(body: DatasetIn, storage: Storage = Depends(get_storage)) -> Dataset:
+def create_dataset(body: DatasetIn, storage: StorageDep) -> Dataset:
     clips = _check_clips(storage, body.clips)
     return Dataset.of(storage.get_dataset(storage.create_dataset(body.name.strip(), clips)))
 
 
 @router.get("/{dataset_id}", response_model=Dataset, responses=errors(404))
-def get_dataset(dataset_id: str, storage: Storage = Depends(get_storage)) -> Dataset:
+def get_dataset(dataset_id: str, storage: StorageDep) -> Dataset:
     return Dataset.of(storage.get_dataset(dataset_id))
 
 
 @router.put("/{dataset_id}", response_model=Dataset, dependencies=[Auth], responses=errors(401, 404, 422),
             summary="Rename and/or replace the clip list (each clip with its split)")
-def update_dataset(dataset_id: str, body: DatasetUpdate, storage: Storage = Depends(get_storage)) -> Dataset:
+def update_dataset(dataset_id: str, body: DatasetUpdate, storage: StorageDep) -> Dataset:
     storage.get_dataset(dataset_id)
     clips = _check_clips(storage, body.clips) if body.clips is not None else None
     return Dataset.of(storage.replace_dataset(dataset_id, body.name.strip() if body.name else None, clips))
@@ -56,7 +56,7 @@ def update_dataset(dataset_id: str, body: DatasetUpdate, storage: Storage = Depe
 
 @router.delete("/{dataset_id}", status_code=204, dependencies=[Auth], responses=errors(401, 404),
                summary="Delete the dataset (its clips stay)")
-def delete_dataset(dataset_id: str, storage: Storage = Depends(get_storage)) -> Response:
+def delete_dataset(dataset_id: str, storage: StorageDep) -> Response:
     storage.delete_dataset(dataset_id)
     return Response(status_code=204)
 
@@ -128,15 +128,14 @@ def _split(items: list[dict], how: str, test_fraction: float, seed: int) -> list
              responses=errors(401, 403, 404, 422),
              summary="Import a server folder of skeleton files as clips + a dataset (background job; its result "
                      "holds dataset_id)")
-def import_dataset(body: DatasetImport, settings: Settings = Depends(get_settings),
-                   storage: Storage = Depends(get_storage), jobs: JobManager = Depends(get_jobs)) -> DatasetImportStarted:
+def import_dataset(body: DatasetImport, settings: SettingsDep, storage: StorageDep, jobs: JobsDep) -> DatasetImportStarted:
     path = _resolve_import_path(settings, body.path)
     fmt = _detect_format(path) if body.format == "auto" else body.format
     spec = str(path) if fmt == "skeleton-sequence" else f"{fmt}:{path}"
     name = body.name or path.name
     dataset_id = new_id("d")
-    job = storage.create_job("extract", {"import": str(path), "format": fmt, "dataset_id": dataset_id},
-                             target_id=dataset_id, message=f"importing {path.name}")
+    job_id = storage.create_job("extract", {"import": str(path), "format": fmt, "dataset_id": dataset_id},
+                                target_id=dataset_id, message=f"importing {path.name}")
     work = storage.new_tmp_dir("import-")
 
     def on_done(result: dict) -> dict:
@@ -157,7 +156,7 @@ def import_dataset(body: DatasetImport, settings: Settings = Depends(get_setting
                     summary = it["summary"]
                     storage.insert_ready_clip(c, clip_id, it["name"], summary, summary.get("segments", []),
                                               meta={"subject": it.get("subject"), "imported_from": str(path)},
-                                              upload_format=fmt, job_id=job["id"])
+                                              upload_format=fmt, job_id=job_id)
                 storage.create_dataset(name, [{"clip_id": cid, "split": s} for cid, _, s in clip_rows], c=c,
                                        dataset_id=dataset_id)
         except BaseException:
@@ -171,6 +170,6 @@ def import_dataset(body: DatasetImport, settings: Settings = Depends(get_setting
     def on_fail(state: str, error: str) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
-    jobs.submit(JobSpec(job_id=job["id"], task="import", what=f"importing {path}", payload={
+    jobs.submit(JobSpec(job_id=job_id, task="import", what=f"importing {path}", payload={
         "spec": spec, "path": str(path), "out_dir": str(work)}, on_done=on_done, on_fail=on_fail))
-    return DatasetImportStarted(job=Job.of(storage.get_job(job["id"])))
+    return DatasetImportStarted(job=Job.of(storage.get_job(job_id)))

@@ -3,12 +3,11 @@
 each test clip's labelled tracks as recorded -> the same rates)."""
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Query
 
-from gesturelets.app.deps import Auth, get_jobs, get_storage
-from gesturelets.app.jobs import JobManager, JobSpec
+from gesturelets.app.deps import Auth, JobsDep, StorageDep
+from gesturelets.app.jobs import JobSpec
 from gesturelets.app.schemas import Evaluation, EvaluationIn, Job
-from gesturelets.app.storage import Storage
 from gesturelets.app.routers.common import errors
 from gesturelets.app.routers.training import labelled_clips
 
@@ -17,22 +16,21 @@ router = APIRouter(prefix="/api/evaluations", tags=["evaluations"])
 
 @router.post("", status_code=202, response_model=Job, dependencies=[Auth], responses=errors(401, 404, 409, 422),
              summary="Evaluate a model on the dataset's test split (the job's target_id is the evaluation id)")
-def start_evaluation(body: EvaluationIn, storage: Storage = Depends(get_storage),
-                     jobs: JobManager = Depends(get_jobs)) -> Job:
+def start_evaluation(body: EvaluationIn, storage: StorageDep, jobs: JobsDep) -> Job:
     storage.get_model(body.model_id)
     dataset = storage.get_dataset(body.dataset_id)
     clips = labelled_clips(storage, dataset, "test")
     params = {"repeats": body.repeats, "seed": body.seed}
-    ev, job = storage.create_evaluation_with_job(body.model_id, dataset["id"], body.protocol, params, {
-        "model_id": body.model_id, "dataset_id": dataset["id"], "protocol": body.protocol, **params})
-    ev_id = ev["id"]
+    ev, job = storage.create_evaluation_with_job(body.model_id, dataset.id, body.protocol, params, {
+        "model_id": body.model_id, "dataset_id": dataset.id, "protocol": body.protocol, **params})
+    ev_id = ev.id
 
     def on_done(result: dict) -> dict:
         storage.set_evaluation_result(ev_id, result)
         try:
             model = storage.get_model(body.model_id)
-            metrics = dict(model["metrics"] or {})
-            summary = {"evaluation_id": ev_id, "dataset_id": dataset["id"]}
+            metrics = dict(model.metrics or {})
+            summary = {"evaluation_id": ev_id, "dataset_id": dataset.id}
             if body.protocol == "recognition":
                 summary["accuracy"] = result.get("accuracy")
             else:
@@ -43,18 +41,18 @@ def start_evaluation(body: EvaluationIn, storage: Storage = Depends(get_storage)
             pass  # the model was deleted meanwhile
         return {"evaluation_id": ev_id}
 
-    jobs.submit(JobSpec(job_id=job["id"], task="evaluate", what="evaluating", payload={
+    jobs.submit(JobSpec(job_id=job.id, task="evaluate", what="evaluating", payload={
         "model_dir": str(storage.model_dir(body.model_id)), "clips": clips, "protocol": body.protocol, **params},
         on_done=on_done))
     return Job.of(job)
 
 
 @router.get("", response_model=list[Evaluation])
-def list_evaluations(model_id: str | None = Query(None, max_length=64), dataset_id: str | None = Query(None, max_length=64),
-                     storage: Storage = Depends(get_storage)) -> list[Evaluation]:
+def list_evaluations(storage: StorageDep, model_id: str | None = Query(None, max_length=64),
+                     dataset_id: str | None = Query(None, max_length=64)) -> list[Evaluation]:
     return [Evaluation.of(r) for r in storage.list_evaluations(model_id, dataset_id)]
 
 
 @router.get("/{evaluation_id}", response_model=Evaluation, responses=errors(404))
-def get_evaluation(evaluation_id: str, storage: Storage = Depends(get_storage)) -> Evaluation:
+def get_evaluation(evaluation_id: str, storage: StorageDep) -> Evaluation:
     return Evaluation.of(storage.get_evaluation(evaluation_id))

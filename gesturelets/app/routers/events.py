@@ -3,17 +3,17 @@ from __future__ import annotations
 
 from datetime import datetime
 
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Query
 
-from gesturelets.app.deps import get_storage
+from gesturelets.app.deps import StorageDep
 from gesturelets.app.schemas import Event
-from gesturelets.app.storage import Storage
 
 router = APIRouter(prefix="/api/events", tags=["events"])
 
 
 @router.get("", response_model=list[Event], summary="Gesture events, newest first")
-def list_events(since: datetime | None = Query(None, description="only events at or after this time (ISO 8601 or "
+def list_events(storage: StorageDep,
+                since: datetime | None = Query(None, description="only events at or after this time (ISO 8601 or "
                                                                  "unix seconds)"),
                 until: datetime | None = Query(None, description="only events before this time"),
                 track: int | None = Query(None, ge=0, le=2 ** 31),
@@ -21,8 +21,7 @@ def list_events(since: datetime | None = Query(None, description="only events at
                 source: str | None = Query(None, max_length=200),
                 after_id: int | None = Query(None, ge=0, le=2 ** 62, description="only events with a larger id "
                                                                                  "(for polling)"),
-                limit: int = Query(100, ge=1, le=10000),
-                storage: Storage = Depends(get_storage)) -> list[Event]:
+                limit: int = Query(100, ge=1, le=10000)) -> list[Event]:
     rows = storage.list_events(since=since.timestamp() if since else None, until=until.timestamp() if until else None,
                                track=track, label=label, source=source, after_id=after_id, limit=limit)
     return [Event.of(r) for r in rows]

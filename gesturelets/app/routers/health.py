@@ -1,14 +1,12 @@
 """Health, info and Prometheus metrics."""
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Request, Response
+from fastapi import APIRouter, Request, Response
 
 from gesturelets.app import metrics
-from gesturelets.app.deps import get_settings, get_storage
+from gesturelets.app.deps import ActiveModelDep, SettingsDep, StorageDep
 from gesturelets.app.jobs import refresh_job_metrics
 from gesturelets.app.schemas import Health, Info
-from gesturelets.app.settings import Settings
-from gesturelets.app.storage import Storage
 from gesturelets.app.worker import SKELETON_FORMATS, VIDEO_EXTENSIONS
 
 router = APIRouter(tags=["health"])
@@ -16,23 +14,23 @@ DEFAULT_LABELS = ["bowing", "clapping", "drinking", "jumping", "waving", "neutra
 
 
 @router.get("/healthz", response_model=Health, summary="200 once the service is ready")
-def healthz(request: Request, storage: Storage = Depends(get_storage)) -> Health:
+def healthz(storage: StorageDep, active: ActiveModelDep) -> Health:
     counts = {state: 0 for state in ("queued", "running")}
     for _, state, n in storage.job_counts():
         if state in counts:
             counts[state] += n
-    return Health(active_model_id=request.app.state.active_model.model_id, jobs_running=counts["running"],
+    return Health(active_model_id=active.model_id, jobs_running=counts["running"],
                   jobs_queued=counts["queued"])
 
 
 @router.get("/api/info", response_model=Info)
-def info(request: Request, settings: Settings = Depends(get_settings)) -> Info:
+def info(request: Request, settings: SettingsDep, active: ActiveModelDep) -> Info:
     from importlib.metadata import PackageNotFoundError, version
     try:
         ver = version("gesturelets")
     except PackageNotFoundError:
         ver = "0"
-    cur = request.app.state.active_model.current
+    cur = active.current
     return Info(version=ver, auth_required=settings.auth_required, pose_model=settings.pose_model,
                 active_model_id=cur.model_id if cur else None, active_model_name=cur.name if cur else None,
                 max_upload_bytes=settings.max_upload_bytes, video_extensions=list(VIDEO_EXTENSIONS),
@@ -42,6 +40,6 @@ def info(request: Request, settings: Settings = Depends(get_settings)) -> Info:
 
 @router.get("/metrics", response_class=Response, responses={200: {"description": "Prometheus text format",
             "content": {"text/plain": {}}}}, summary="Prometheus metrics")
-def prometheus(storage: Storage = Depends(get_storage)) -> Response:
+def prometheus(storage: StorageDep) -> Response:
     refresh_job_metrics(storage)
     return Response(metrics.render(), media_type=metrics.CONTENT_TYPE)

@@ -3,48 +3,45 @@ from __future__ import annotations
 
 import asyncio
 
-from fastapi import APIRouter, Depends, HTTPException, Query, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconnect
 
-from gesturelets.app.deps import Auth, get_jobs, get_storage, websocket_authorised
-from gesturelets.app.jobs import JobManager
+from gesturelets.app.deps import Auth, JobHubDep, JobsDep, StorageDep, websocket_authorised
 from gesturelets.app.schemas import Job
-from gesturelets.app.storage import FINISHED_JOB_STATES, Storage
+from gesturelets.app.storage import FINISHED_JOB_STATES
 from gesturelets.app.routers.common import errors
 
 router = APIRouter(tags=["jobs"])
 
 
 @router.get("/api/jobs", response_model=list[Job], summary="List jobs (newest first)")
-def list_jobs(state: str | None = Query(None, pattern="^(queued|running|succeeded|failed|cancelled)$"),
+def list_jobs(storage: StorageDep, state: str | None = Query(None, pattern="^(queued|running|succeeded|failed|cancelled)$"),
               kind: str | None = Query(None, pattern="^(extract|train|evaluate)$"),
-              limit: int = Query(200, ge=1, le=5000), storage: Storage = Depends(get_storage)) -> list[Job]:
+              limit: int = Query(200, ge=1, le=5000)) -> list[Job]:
     return [Job.of(r) for r in storage.list_jobs(state, kind, limit)]
 
 
 @router.get("/api/jobs/{job_id}", response_model=Job, responses=errors(404))
-def get_job(job_id: str, storage: Storage = Depends(get_storage)) -> Job:
+def get_job(job_id: str, storage: StorageDep) -> Job:
     return Job.of(storage.get_job(job_id))
 
 
 @router.post("/api/jobs/{job_id}/cancel", status_code=202, response_model=Job, dependencies=[Auth],
              responses=errors(401, 404, 409), summary="Cancel a queued or running job")
-def cancel_job(job_id: str, storage: Storage = Depends(get_storage), jobs: JobManager = Depends(get_jobs)) -> Job:
+def cancel_job(job_id: str, storage: StorageDep, jobs: JobsDep) -> Job:
     job = storage.get_job(job_id)
-    if job["state"] in FINISHED_JOB_STATES:
-        raise HTTPException(409, f"job {job_id} has already {job['state']}; nothing to cancel")
+    if job.state in FINISHED_JOB_STATES:
+        raise HTTPException(409, f"job {job_id} has already {job.state}; nothing to cancel")
     return Job.of(jobs.cancel(job_id))
 
 
 @router.websocket("/ws/jobs")
-async def ws_jobs(websocket: WebSocket) -> None:
+async def ws_jobs(websocket: WebSocket, hub: JobHubDep, storage: StorageDep) -> None:
     """Sends ``{"type": "jobs", "jobs": [Job...]}`` (the queued and running ones) on connect, then
     ``{"type": "job", "job": Job}`` on every change. Needs ``?token=`` when the server has a token."""
     await websocket.accept()  # accept first so every client library sees the close code and reason
     if not websocket_authorised(websocket):
         await websocket.close(code=4401, reason="missing or wrong token: connect to /ws/jobs?token=TOKEN")
         return
-    app = websocket.app
-    hub, storage = app.state.job_hub, app.state.storage
     q = hub.subscribe()
     try:
         active = storage.list_jobs("running") + storage.list_jobs("queued")

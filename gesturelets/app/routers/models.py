@@ -8,14 +8,13 @@ import shutil
 import zipfile
 from pathlib import Path
 
-from fastapi import APIRouter, Depends, HTTPException, Request, Response
+from fastapi import APIRouter, HTTPException, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from gesturelets.app.active_model import ActiveModel
-from gesturelets.app.deps import Auth, get_active_model, get_settings, get_storage
+from gesturelets.app.deps import ActiveModelDep, Auth, SettingsDep, StorageDep
 from gesturelets.app.schemas import Model
-from gesturelets.app.settings import Settings
-from gesturelets.app.storage import Storage, new_id
+from gesturelets.app.storage import ModelRecord, Storage, new_id
 from gesturelets.app.uploads import multipart_body_schema, receive_upload
 from gesturelets.app.worker import model_info
 from gesturelets.app.routers.common import errors
@@ -30,11 +29,11 @@ def model_format_errors() -> tuple[type[BaseException], ...]:
     return (ModelFormatError,)
 
 
-def activate_model(storage: Storage, holder: ActiveModel, model_id: str) -> dict:
+def activate_model(storage: Storage, holder: ActiveModel, model_id: str) -> ModelRecord:
     """Load the model from disk and make it the live one (blocking; call from a thread)."""
     from gesturelets.recognition.model_io import load_model
 
-    row = storage.get_model(model_id)
+    record = storage.get_model(model_id)
     try:
         model = load_model(storage.model_dir(model_id))
     except model_format_errors() as e:
@@ -42,41 +41,40 @@ def activate_model(storage: Storage, holder: ActiveModel, model_id: str) -> dict
     except FileNotFoundError:
         raise HTTPException(409, f"model {model_id}'s files are missing on disk; import it again") from None
     storage.set_active_model(model_id)
-    holder.set(model_id, row["name"], model)
+    holder.set(model_id, record.name, model)
     return storage.get_model(model_id)
 
 
 @router.get("", response_model=list[Model])
-def list_models(storage: Storage = Depends(get_storage)) -> list[Model]:
+def list_models(storage: StorageDep) -> list[Model]:
     return [Model.of(r) for r in storage.list_models()]
 
 
 @router.get("/{model_id}", response_model=Model, responses=errors(404))
-def get_model(model_id: str, storage: Storage = Depends(get_storage)) -> Model:
+def get_model(model_id: str, storage: StorageDep) -> Model:
     return Model.of(storage.get_model(model_id))
 
 
 @router.post("/{model_id}/activate", response_model=Model, dependencies=[Auth], responses=errors(401, 404, 409, 422),
              summary="Make this the live model; open streams switch at their next frame")
-async def activate(model_id: str, storage: Storage = Depends(get_storage),
-                   holder: ActiveModel = Depends(get_active_model)) -> Model:
+async def activate(model_id: str, storage: StorageDep, holder: ActiveModelDep) -> Model:
     async with _activate_lock:
-        row = await run_in_threadpool(activate_model, storage, holder, model_id)
-    return Model.of(row)
+        record = await run_in_threadpool(activate_model, storage, holder, model_id)
+    return Model.of(record)
 
 
 @router.get("/{model_id}/export", responses={**errors(404), 200: {
     "description": "zip archive of the model (npz + JSON)", "content": {"application/zip": {}}}},
     summary="Download the model as a zip (import it on another server)")
-def export(model_id: str, storage: Storage = Depends(get_storage)) -> Response:
+def export(model_id: str, storage: StorageDep) -> Response:
     from gesturelets.recognition.model_io import export_model_archive
 
-    row = storage.get_model(model_id)
+    record = storage.get_model(model_id)
     try:
         data = export_model_archive(storage.model_dir(model_id))
     except FileNotFoundError:
         raise HTTPException(409, f"model {model_id}'s files are missing on disk") from None
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in row["name"]) or model_id
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in record.name) or model_id
     return Response(data, media_type="application/zip",
                     headers={"Content-Disposition": f'attachment; filename="{safe}.gesturelets-model.zip"'})
 
@@ -85,19 +83,18 @@ def export(model_id: str, storage: Storage = Depends(get_storage)) -> Response:
              responses=errors(400, 401, 413, 415, 422),
              openapi_extra=multipart_body_schema("a zip exported by GET /api/models/{id}/export"),
              summary="Import a model zip (validated: our format only, npz + JSON, no pickle)")
-async def import_model(request: Request, settings: Settings = Depends(get_settings),
-                       storage: Storage = Depends(get_storage)) -> Model:
+async def import_model(request: Request, settings: SettingsDep, storage: StorageDep) -> Model:
     up = await receive_upload(request, storage.tmp_dir, settings.max_upload_bytes,
                               lambda name, ctype: "zip" if name.lower().endswith(".zip") else None,
                               "upload a .zip exported by GET /api/models/{id}/export")
     try:
-        row = await run_in_threadpool(_import_file, storage, up.path, Path(up.filename).name)
+        record = await run_in_threadpool(_import_file, storage, up.path, Path(up.filename).name)
     finally:
         up.discard()
-    return Model.of(row)
+    return Model.of(record)
 
 
-def _import_file(storage: Storage, path: Path, filename: str) -> dict:
+def _import_file(storage: Storage, path: Path, filename: str) -> ModelRecord:
     from gesturelets.recognition.model_io import import_model_archive, load_model
 
     data = path.read_bytes()
@@ -131,10 +128,9 @@ def _import_file(storage: Storage, path: Path, filename: str) -> dict:
 
 
 @router.delete("/{model_id}", status_code=204, dependencies=[Auth], responses=errors(401, 404, 409))
-def delete(model_id: str, storage: Storage = Depends(get_storage),
-           holder: ActiveModel = Depends(get_active_model)) -> Response:
-    row = storage.get_model(model_id)
-    if row["active"] or holder.model_id == model_id:
+def delete(model_id: str, storage: StorageDep, holder: ActiveModelDep) -> Response:
+    record = storage.get_model(model_id)
+    if record.active or holder.model_id == model_id:
         raise HTTPException(409, f"model {model_id} is the active model; activate another one before deleting it")
     try:
         storage.delete_model(model_id)

@@ -8,11 +8,10 @@ and fps. Sources live in memory: they are not restored after a restart.
 """
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Request, Response, WebSocket, status
+from fastapi import APIRouter, HTTPException, Response, WebSocket, status
 
-from gesturelets.app.deps import Auth
+from gesturelets.app.deps import Auth, StreamServiceDep
 from gesturelets.app.streaming.protocol import CLOSE_NOT_FOUND
-from gesturelets.app.streaming.service import get_stream_service
 from gesturelets.app.streaming.session import authorize_websocket
 from gesturelets.app.streaming.sources import SourceCreate, SourceInfo, TooManySources
 from gesturelets.app.routers.common import errors
@@ -26,9 +25,8 @@ def _not_found(source_id: str) -> HTTPException:
 
 @router.post("/api/sources", status_code=status.HTTP_201_CREATED, response_model=SourceInfo,
              dependencies=[Auth], responses=errors(400, 401, 409, 422))
-async def create_source(body: SourceCreate, request: Request) -> SourceInfo:
+async def create_source(body: SourceCreate, service: StreamServiceDep) -> SourceInfo:
     """Start reading a webcam (``uri`` = index), an RTSP/HTTP URL or a video file on the server."""
-    service = get_stream_service(request.app)
     try:
         runner = await service.sources.create(body)
     except (ValueError, LookupError) as e:
@@ -39,14 +37,13 @@ async def create_source(body: SourceCreate, request: Request) -> SourceInfo:
 
 
 @router.get("/api/sources", response_model=list[SourceInfo])
-async def list_sources(request: Request) -> list[SourceInfo]:
-    service = get_stream_service(request.app)
+async def list_sources(service: StreamServiceDep) -> list[SourceInfo]:
     return [r.info() for r in service.sources.sources.values()]
 
 
 @router.get("/api/sources/{source_id}", response_model=SourceInfo, responses=errors(404))
-async def get_source(source_id: str, request: Request) -> SourceInfo:
-    runner = get_stream_service(request.app).sources.get(source_id)
+async def get_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
+    runner = service.sources.get(source_id)
     if runner is None:
         raise _not_found(source_id)
     return runner.info()
@@ -54,19 +51,18 @@ async def get_source(source_id: str, request: Request) -> SourceInfo:
 
 @router.delete("/api/sources/{source_id}", status_code=status.HTTP_204_NO_CONTENT,
                dependencies=[Auth], responses=errors(401, 404))
-async def delete_source(source_id: str, request: Request) -> Response:
+async def delete_source(source_id: str, service: StreamServiceDep) -> Response:
     """Stop the source and close its viewers (close code 1001)."""
-    if not await get_stream_service(request.app).sources.delete(source_id):
+    if not await service.sources.delete(source_id):
         raise _not_found(source_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 @router.websocket("/ws/sources/{source_id}")
-async def ws_source(websocket: WebSocket, source_id: str) -> None:
+async def ws_source(websocket: WebSocket, source_id: str, service: StreamServiceDep) -> None:
     """A viewer: a ``ready`` message, then every ``result`` of the source (newest wins for a slow viewer;
     events are never lost). ``?preview=1``: each result is preceded by a ``frame`` message with the
     processed frame as a base64 JPEG. Unknown id: close 4404."""
-    service = get_stream_service(websocket.app)
     if not await authorize_websocket(websocket):
         return
     runner = service.sources.get(source_id)

@@ -6,17 +6,16 @@ from __future__ import annotations
 
 from fastapi import APIRouter, WebSocket
 
-from gesturelets.app.streaming.service import get_stream_service
+from gesturelets.app.deps import StreamServiceDep
 from gesturelets.app.streaming.session import StreamSession, authorize_websocket
 
 router = APIRouter(tags=["streaming"])
 
 
 @router.websocket("/ws/stream")
-async def ws_stream(websocket: WebSocket) -> None:
+async def ws_stream(websocket: WebSocket, service: StreamServiceDep) -> None:
     """Frames (binary JPEG/PNG, optionally after a ``frame`` header) or ``skeletons`` messages in;
     one ``result`` per processed frame out. A wrong or missing ``?token=`` closes with 4401."""
-    service = get_stream_service(websocket.app)
     if not await authorize_websocket(websocket):
         return
     await StreamSession(service, websocket).run()

@@ -4,55 +4,54 @@ from __future__ import annotations
 import os
 import shutil
 
-from fastapi import APIRouter, Depends, HTTPException
+from fastapi import APIRouter, HTTPException
 
-from gesturelets.app.deps import Auth, get_jobs, get_storage
-from gesturelets.app.jobs import JobManager, JobSpec
+from gesturelets.app.deps import Auth, JobsDep, StorageDep
+from gesturelets.app.jobs import JobSpec
 from gesturelets.app.schemas import Job, TrainingIn
-from gesturelets.app.storage import Storage, new_id
+from gesturelets.app.storage import DatasetRecord, Storage, new_id
 from gesturelets.app.routers.common import errors
 
 router = APIRouter(prefix="/api/training", tags=["training"])
 
 
-def labelled_clips(storage: Storage, dataset: dict, split: str) -> list[dict]:
-    """[{path, segments}] of the dataset's ready, labelled clips of one split."""
+def labelled_clips(storage: Storage, dataset: DatasetRecord, split: str) -> list[dict]:
+    """[{path, segments}] of the dataset's ready, labelled clips of one split (a worker's payload)."""
     out, unready, unlabelled = [], [], []
-    for entry in dataset["clips"]:
-        if entry["split"] != split:
+    for entry in dataset.clips:
+        if entry.split != split:
             continue
-        clip = storage.get_clip(entry["clip_id"])
-        if clip["state"] != "ready":
-            unready.append(clip["id"])
-        elif not clip["segments"]:
-            unlabelled.append(clip["id"])
+        clip = storage.get_clip(entry.clip_id)
+        if clip.state != "ready":
+            unready.append(clip.id)
+        elif not clip.segments:
+            unlabelled.append(clip.id)
         else:
-            out.append({"clip_id": clip["id"], "path": str(storage.clip_dir(clip["id"]) / "skeletons.json"),
-                        "segments": clip["segments"]})
+            out.append({"clip_id": clip.id, "path": str(storage.clip_dir(clip.id) / "skeletons.json"),
+                        "segments": clip.segments})
     if unready:
-        raise HTTPException(409, f"dataset {dataset['id']}: {split} clips not ready yet: {', '.join(unready[:10])}; "
+        raise HTTPException(409, f"dataset {dataset.id}: {split} clips not ready yet: {', '.join(unready[:10])}; "
                                  f"wait for their extraction jobs (or remove failed ones from the dataset)")
     if not out:
         why = f" ({len(unlabelled)} {split} clips have no labels: label their segments first)" if unlabelled else ""
-        raise HTTPException(422, f"dataset {dataset['id']} has no labelled {split} clips{why}")
+        raise HTTPException(422, f"dataset {dataset.id} has no labelled {split} clips{why}")
     return out
 
 
 @router.post("", status_code=202, response_model=Job, dependencies=[Auth], responses=errors(401, 404, 409, 422),
              summary="Train a model on the dataset's train split")
-def start_training(body: TrainingIn, storage: Storage = Depends(get_storage),
-                   jobs: JobManager = Depends(get_jobs)) -> Job:
+def start_training(body: TrainingIn, storage: StorageDep, jobs: JobsDep) -> Job:
     dataset = storage.get_dataset(body.dataset_id)
     clips = labelled_clips(storage, dataset, "train")
     labels = sorted({s["label"] for c in clips for s in c["segments"]})
     if len(labels) < 2:
-        raise HTTPException(422, f"dataset {dataset['id']}: training needs at least two labels in the train split, "
+        raise HTTPException(422, f"dataset {dataset.id}: training needs at least two labels in the train split, "
                                  f"found {labels}")
     params = body.model_dump(exclude={"dataset_id", "name"})
     model_id = new_id("m")
-    job = storage.create_job("train", {"dataset_id": dataset["id"], "name": body.name, "params": params,
-                                       "model_id": model_id}, target_id=model_id,
-                             message=f"training {body.name!r} on {len(clips)} clips")
+    job_id = storage.create_job("train", {"dataset_id": dataset.id, "name": body.name, "params": params,
+                                          "model_id": model_id}, target_id=model_id,
+                                message=f"training {body.name!r} on {len(clips)} clips")
     work = storage.new_tmp_dir(f"train-{model_id}-")
 
     def on_done(result: dict) -> dict:
@@ -62,7 +61,7 @@ def start_training(body: TrainingIn, storage: Storage = Depends(get_storage),
             info = dict(result.get("info") or {})
             info.setdefault("params", params)
             info.setdefault("labels", labels)
-            storage.insert_model(model_id, body.name, "trained", info, dataset_id=dataset["id"], job_id=job["id"])
+            storage.insert_model(model_id, body.name, "trained", info, dataset_id=dataset.id, job_id=job_id)
         except BaseException:
             shutil.rmtree(dest, ignore_errors=True)
             raise
@@ -73,6 +72,6 @@ def start_training(body: TrainingIn, storage: Storage = Depends(get_storage),
     def on_fail(state: str, error: str) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
-    jobs.submit(JobSpec(job_id=job["id"], task="train", what="training", payload={
+    jobs.submit(JobSpec(job_id=job_id, task="train", what="training", payload={
         "clips": clips, "params": params, "name": body.name, "out_dir": str(work / "model")}, on_done=on_done, on_fail=on_fail))
-    return Job.of(storage.get_job(job["id"]))
+    return Job.of(storage.get_job(job_id))
