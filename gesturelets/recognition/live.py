@@ -63,6 +63,10 @@ class PoseMapping:
         self.order = None if order is None else np.array(order)
         self.canonical = canonical
 
+    @property
+    def identity(self) -> bool:
+        return self.order is None and not self.canonical
+
     def __call__(self, pose: np.ndarray) -> np.ndarray:
         if self.order is not None:
             return pose[self.order]
@@ -147,17 +151,25 @@ class LiveDetector:
         the tracker reports gone. Returns the detections emitted now (those carried over a model
         switch and those of dropped tracks first)."""
         index = int(frame_index)
+        seen = self._last_seen
         for t in poses:
-            self._last_seen[int(t)] = index
-        gone = {int(t) for t in ended}
-        stale = [t for t, last in self._last_seen.items() if t in gone or index - last > self.track_timeout]
-        out, self._carried = self._carried, []
+            seen[int(t)] = index
+        oldest = index - self.track_timeout
+        if ended:
+            gone = {int(t) for t in ended}
+            stale = [t for t, last in seen.items() if t in gone or last < oldest]
+        else:
+            stale = [t for t, last in seen.items() if last < oldest]
+        out: list[Detection] = []
+        if self._carried:
+            out, self._carried = self._carried, []
+        detector = self.detector
         # a person who leaves mid-gesture: the detector emits an armed gesture now
         for t in stale:
-            del self._last_seen[t]
-            if self.detector is not None:
-                out += self.detector.drop_track(t)
-        if self.detector is None:
+            del seen[t]
+            if detector is not None:
+                out += detector.drop_track(t)
+        if detector is None:
             return out
         if poses:
             mapping = self._mapping(joint_set)
@@ -165,8 +177,10 @@ class LiveDetector:
                 self._warn_once(f"the gesture model expects {self._target} joints, the stream gives {joint_set}: "
                                 f"no gestures detected")
                 return out
-            poses = {int(t): mapping(p) for t, p in poses.items()}
-        return out + self.detector.update(index, poses)
+            if not mapping.identity:
+                poses = {t: mapping(p) for t, p in poses.items()}
+        found = detector.update(index, poses)
+        return out + found if out else found
 
     def drop_tracks(self, tracks: Iterable[int]) -> list[Detection]:
         """Tracks that ended now (a recording's track at its last frame): their last detections."""
@@ -198,10 +212,14 @@ def detect_sequence(model: GestureModel | BagOfGesturelets, seq: SkeletonSequenc
     live.set_model(est, labels, min_probability)
     tracks = [(t.id, t.start, to_canonical(t.keypoints, seq.joint_set) if canonical else t.keypoints)
               for t in seq.tracks]
+    last_frame: dict[int, list[int]] = {}
+    for tid, start, kp in tracks:
+        last_frame.setdefault(start + len(kp) - 1, []).append(tid)
     events = []
     for f in range(seq.num_frames):
         poses = {tid: kp[f - start] for tid, start, kp in tracks if start <= f < start + len(kp)}
         events += live.update(f, poses, est.joint_set)
-        events += live.drop_tracks([tid for tid, start, kp in tracks if start + len(kp) == f + 1])
+        if f in last_frame:
+            events += live.drop_tracks(last_frame[f])
     events += live.flush()
     return events
