@@ -27,7 +27,13 @@ def test_coco_eval_movenet(shared_data, capsys):
     result = json.loads(out.strip().splitlines()[-1])
     assert list(result)[:5] == ["AP", "AP50", "AR", "model", "size"]
     assert result["model"] == "movenet" and result["size"] == "320x240" and result["images"] == 4
-    assert result["AP"] >= 0.5 and result["AR"] >= 0.5, result   # measured 0.62 / 0.63
+    assert result["AP"] >= 0.5 and result["AR"] >= 0.5, result   # measured 0.617 / 0.633
+    # COCO's protocol: all six of MoveNet's people per image; live: those scoring 0.2 or more
+    # (one per annotated person here, so the same AP)
+    assert result["detections"] == 24
+    live = result["live"]
+    assert (live["person_threshold"], live["keypoint_threshold"]) == (0.2, 0.1)
+    assert live["detections"] == 12 and live["AP"] >= 0.5, live
 
 
 @pytest.mark.shared_data
@@ -38,6 +44,9 @@ def test_coco_eval_openpose_converts_to_coco17(shared_data, capsys):
     assert rc == 0, err
     result = json.loads(out.strip().splitlines()[-1])
     assert result["model"] == "openpose" and result["AP"] >= 0.4, result   # measured 0.56
+    # the protocol keeps the people under OpenPose's score threshold (0.4), the live output not
+    assert result["live"]["person_threshold"] == 0.4 and "keypoint_threshold" not in result["live"]
+    assert result["detections"] >= result["live"]["detections"]
 
 
 def test_coco_eval_bad_input(tmp_path, capsys):

@@ -162,10 +162,7 @@ def _register_extract(sub) -> None:
 def _coco_eval(args: argparse.Namespace) -> int:
     from gesturelets.inference.evaluation import coco_evaluate
 
-    # COCO AP ranks every joint, so MoveNet reports all 17 (no low-score cut); OpenPose's
-    # missing parts are really missing and are written as (0, 0, 0).
-    overrides = {"keypoint_threshold": 0.0} if args.model == "movenet" else {}
-    model = _load_model(args.model, args.size, **overrides)
+    model = _load_model(args.model, args.size)
     try:
         result = coco_evaluate(model, args.annotations, args.images)
     except ValueError as e:
@@ -178,7 +175,11 @@ def _coco_eval(args: argparse.Namespace) -> int:
 def _register_coco_eval(sub) -> None:
     p = sub.add_parser("coco-eval", help="COCO keypoint AP/AR of a pose model (pycocotools)",
                        description="Run a pose model on a COCO-format keypoint set and print COCOeval's "
-                                   "keypoint table; the last line is a JSON object {AP, AP50, AR, model, size, ...}.")
+                                   "keypoint table, by COCO's protocol: every person the model finds, however "
+                                   "low their score, and every joint with its position and score. The last line "
+                                   "is a JSON object {AP, AP50, AR, model, size, ..., live}; live is the AP of "
+                                   "what the model outputs with its live thresholds (people and joints below "
+                                   "them dropped), the thresholds beside it.")
     p.add_argument("--annotations", required=True, help="COCO keypoint annotation JSON")
     p.add_argument("--images", required=True, help="folder holding the annotated images")
     p.add_argument("--model", default="movenet", help="pose model name (movenet, openpose)")

@@ -1,6 +1,7 @@
 """What every pose model plugin shares: the session, the three stages, and the call."""
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -26,6 +27,13 @@ class BasePoseConfig(BaseModel):
     keypoint_threshold: float = Field(default=0.1, ge=0.0, le=1.0)
     #: an .onnx file to use instead of the shipped weights
     weights: str | None = None
+
+    #: The thresholds that only drop what the network found (a person below ``person_threshold``,
+    #: a joint below ``keypoint_threshold``), with the values COCO's protocol evaluates them at:
+    #: everything kept, each joint with its score, since AP ranks people by score and OKS needs
+    #: every joint's guess. The live output is the protocol's with the live values applied
+    #: (:func:`apply_thresholds`). Thresholds not named here shape what is found.
+    protocol: ClassVar[dict[str, float]] = {"person_threshold": 0.0, "keypoint_threshold": 0.0}
 
     @field_validator("size", mode="before")
     @classmethod
@@ -72,6 +80,25 @@ class PoseModel:
         self.session = create_session(path, execution)
         self.input_name = self.session.get_inputs()[0].name
         self.output_names = [o.name for o in self.session.get_outputs()]
+        self._configure()
+
+    def _configure(self) -> None:
+        """Derive whatever the plugin precomputes from ``self.config`` (after a config change)."""
+
+    def with_overrides(self, **overrides: Any) -> "PoseModel":
+        """This model with some config fields changed (validated), sharing its network session."""
+        clone = copy.copy(self)
+        clone.config = type(self.config).model_validate({**self.config.model_dump(), **overrides})
+        clone._configure()
+        return clone
+
+    def protocol_model(self) -> "PoseModel":
+        """This model as COCO's protocol evaluates it (see ``BasePoseConfig.protocol``)."""
+        return self.with_overrides(**self.config.protocol)
+
+    def live_thresholds(self) -> dict[str, float]:
+        """This model's values of the thresholds its protocol output is filtered by live."""
+        return {k: getattr(self.config, k) for k in self.config.protocol}
 
     @property
     def size(self) -> tuple[int, int]:
@@ -93,6 +120,25 @@ class PoseModel:
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name} {self.size[0]}x{self.size[1]}>"
+
+
+def apply_thresholds(people: list[Person], person_threshold: float | None = None,
+                     keypoint_threshold: float | None = None) -> list[Person]:
+    """People scoring below ``person_threshold`` dropped; joints scoring below ``keypoint_threshold``
+    made missing (NaN, score 0), the box kept. None leaves that part as it is."""
+    out = []
+    for p in people:
+        if person_threshold is not None and p.score < person_threshold:
+            continue
+        if keypoint_threshold is not None:
+            kp = np.array(p.keypoints, dtype=np.float32, copy=True)
+            low = ~(kp[:, 2] >= keypoint_threshold)
+            if low.any():
+                kp[low, :2] = np.nan
+                kp[low, 2] = 0.0
+                p = Person(keypoints=kp, box=p.box, score=p.score)
+        out.append(p)
+    return out
 
 
 def person_from_keypoints(kp: np.ndarray, score: float, box: tuple[float, float, float, float] | None = None) -> Person:

@@ -13,7 +13,7 @@ import numpy as np
 
 from gesturelets.inference.geometry import Letterbox, plan_letterbox
 from gesturelets.inference.types import Person
-from gesturelets.inference.models.base import BasePoseConfig, PoseModel, person_from_keypoints
+from gesturelets.inference.models.base import BasePoseConfig, PoseModel, apply_thresholds, person_from_keypoints
 
 MULTIPLE = 32
 
@@ -30,25 +30,25 @@ def preprocess(frame_bgr: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray
     return img[None].astype(np.int32), lb
 
 
-def postprocess(output: np.ndarray, lb: Letterbox, person_threshold: float = 0.2,
-                keypoint_threshold: float = 0.1) -> list[Person]:
-    """``[1, 6, 56]`` -> people (score >= threshold) in original pixels, best first."""
+def decode(output: np.ndarray, lb: Letterbox) -> list[Person]:
+    """``[1, 6, 56]`` -> all six slots as people in original pixels, best first, every joint with
+    its coordinates and score."""
     slots = np.asarray(output, dtype=np.float64).reshape(-1, 56)
-    slots = slots[slots[:, 55] >= person_threshold]
-    if not len(slots):
-        return []
     slots = slots[np.argsort(-slots[:, 55], kind="stable")]
     kp = slots[:, :51].reshape(-1, 17, 3)
-    xy = np.stack([kp[..., 1] * lb.tensor_width, kp[..., 0] * lb.tensor_height], axis=-1)
-    xy = lb.to_original(xy)
-    scores = kp[..., 2]
-    missing = scores < keypoint_threshold
-    xy[missing] = np.nan
-    out = np.concatenate([xy, np.where(missing, 0.0, scores)[..., None]], axis=-1).astype(np.float32)
+    xy = lb.to_original(np.stack([kp[..., 1] * lb.tensor_width, kp[..., 0] * lb.tensor_height], axis=-1))
+    out = np.concatenate([xy, kp[..., 2:3]], axis=-1).astype(np.float32)
     corners = lb.to_original(np.stack([slots[:, [52, 51]] * (lb.tensor_width, lb.tensor_height),
                                        slots[:, [54, 53]] * (lb.tensor_width, lb.tensor_height)], axis=1))
     return [person_from_keypoints(out[i], slots[i, 55], tuple(corners[i].reshape(-1)))
             for i in range(len(slots))]
+
+
+def postprocess(output: np.ndarray, lb: Letterbox, person_threshold: float = 0.2,
+                keypoint_threshold: float = 0.1) -> list[Person]:
+    """``[1, 6, 56]`` -> people (score >= threshold) in original pixels, best first; joints
+    scoring below ``keypoint_threshold`` missing."""
+    return apply_thresholds(decode(output, lb), person_threshold, keypoint_threshold)
 
 
 class MoveNet(PoseModel):

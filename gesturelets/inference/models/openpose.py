@@ -6,7 +6,7 @@ grouped into people by :mod:`.paf`.
 """
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
@@ -31,6 +31,10 @@ class OpenPoseConfig(BasePoseConfig):
     smooth_sigma: float = Field(default=3.0, ge=0.0)
     #: sub-pixel peak positions
     refine: bool = True
+
+    #: a person's score only filters; the peak threshold decides which parts exist (a missing
+    #: part has no position to write), so COCO's protocol keeps it
+    protocol: ClassVar[dict[str, float]] = {"person_threshold": 0.0}
 
     def paf_params(self) -> _paf.PafParams:
         return _paf.PafParams(heat_threshold=self.keypoint_threshold, min_parts=self.min_parts,
@@ -71,9 +75,8 @@ class OpenPose(PoseModel):
     weights_file = "openpose_mobilenet_thin.onnx"
     config: OpenPoseConfig
 
-    def __init__(self, config, execution=None):
-        super().__init__(config, execution)
-        self._params = config.paf_params()
+    def _configure(self):
+        self._params = self.config.paf_params()
 
     def preprocess(self, frame):
         return preprocess(frame, self.size)
