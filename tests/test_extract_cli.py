@@ -32,13 +32,17 @@ def test_extract_video_end_to_end_subprocess(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert summary["frames"] == 50 and summary["tracks"] == 2 and summary["model"] == "movenet"
+    assert summary["frames"] == 50 and summary["tracks"] == 3 and summary["model"] == "movenet"
     seq = read_skeleton_file(out)
     assert (seq.joint_set, seq.width, seq.height, seq.fps) == ("coco17", 360, 640, 30.0)
-    # Two people in the whole clip (the third, far in the background, is too small at 320x240):
-    # two tracks with stable ids 0 and 1, each seen in (almost) every frame.
-    assert sorted(t.id for t in seq.tracks) == [0, 1]
-    for t in seq.tracks:
+    # Two people in the whole clip, with stable ids 0 and 1, each seen in (almost) every frame; the
+    # portrait clip is processed portrait (180x320), so the third person, small in the background
+    # on the left, is found too, in a few frames, under one id of her own.
+    assert sorted(t.id for t in seq.tracks) == [0, 1, 2]
+    background = seq.tracks[2]
+    seen = (background.keypoints[..., 2] > 0).any(-1)
+    assert 3 <= seen.sum() < 40 and np.nanmax(background.keypoints[..., 0]) < 80, seen.sum()
+    for t in seq.tracks[:2]:
         seen = (t.keypoints[..., 2] > 0).any(-1)
         assert t.start == 0 and t.end == 50 and seen.sum() >= 48
         xy = t.keypoints[..., :2][t.keypoints[..., 2] > 0]
@@ -48,7 +52,7 @@ def test_extract_video_end_to_end_subprocess(tmp_path):
         assert np.nanmax(jumps) < 60, np.nanmax(jumps)
     # Where the people are (checked by eye on the rendered frame): the walking man's hips near
     # (160-210, 265-320) px, the woman in the foreground near (190-230, 465) px.
-    centres = sorted(np.nanmean(hips(t), axis=0).tolist() for t in seq.tracks)
+    centres = sorted(np.nanmean(hips(t), axis=0).tolist() for t in seq.tracks[:2])
     man, woman = sorted(centres, key=lambda c: c[1])
     assert 130 < man[0] < 240 and 240 < man[1] < 340, man
     assert 160 < woman[0] < 260 and 420 < woman[1] < 500, woman
@@ -149,8 +153,12 @@ def test_pipeline_process_maps_back_to_the_given_image_and_rejects_empty_frames(
     # pixels of the full frame and agree with the plain pipeline.
     cal = FisheyeCalibration(K=[[2000.0, 0, 180], [0, 2000.0, 320], [0, 0, 1]], D=[0, 0, 0, 0], size=(360, 640),
                              balance=1.0)
-    plain = PosePipeline(model).detect(image)
-    und = PosePipeline(model, undistorter=Undistorter(cal)).detect(image)
+    # the two people in the foreground (the one far behind, on the frame's edge, comes and goes)
+    def foreground(people):
+        return [p for p in people if p.box[3] - p.box[1] > 200]
+
+    plain = foreground(PosePipeline(model).detect(image))
+    und = foreground(PosePipeline(model, undistorter=Undistorter(cal)).detect(image))
     assert len(plain) == len(und) == 2
     a = sorted(np.nanmean(p.keypoints[:, :2], axis=0).tolist() for p in plain)
     b = sorted(np.nanmean(p.keypoints[:, :2], axis=0).tolist() for p in und)
@@ -172,10 +180,11 @@ def test_extract_sequence_reports_progress_and_accepts_a_resized_source():
 @pytest.mark.shared_data
 @pytest.mark.parametrize("video", ["pose2sim_cam01.mp4", "pose2sim_cam02.mp4"])
 def test_tracks_on_the_real_multiperson_videos(shared_data, video):
-    """Both Pose2Sim views (100 frames, 1088x1920): at 320x240 the man and the woman in the
-    foreground are found in every frame, each keeps one id (no fragment, no swap: the hip centre
-    never jumps more than half a torso between frames); the third person, far in the background,
-    is too small at this size (she is tracked at 640x480, see the closing note)."""
+    """Both Pose2Sim views (100 frames, 1088x1920): at 320x240 (181x320, the clip is portrait) the
+    man and the woman in the foreground are found in every frame, each keeps one id (no fragment,
+    no swap: the hip centre never jumps more than half a torso between frames); the third person,
+    far in the background, is too small for MoveNet at this size (at 640x480 she is tracked too,
+    see test_tracker)."""
     from gesturelets.skeletons.joints import to_canonical
 
     with open_source(shared_data / "videos" / video, resize=(320, 240)) as src:
@@ -200,7 +209,7 @@ def test_extract_with_a_fisheye_calibration(tmp_path, capsys):
                    "--out", str(tmp_path / "f.json"), "--render", str(tmp_path / "f.png"), "--frame", "5"])
     assert rc == 0
     seq = read_skeleton_file(tmp_path / "f.json")
-    assert (seq.width, seq.height) == (360, 640) and len(seq.tracks) == 2
+    assert (seq.width, seq.height) == (360, 640) and len(seq.tracks) in (2, 3)
     assert cv2.imread(str(tmp_path / "f.png")).shape == (640, 360, 3)
     (tmp_path / "bad.json").write_text(json.dumps({**cal, "D": [0.1]}))
     assert cli.main(["extract", str(CLIP), "--fisheye", str(tmp_path / "bad.json")]) == 2
@@ -234,9 +243,11 @@ class _Occluded(FrameSource):
 def test_a_person_hidden_for_a_moment_keeps_the_id_with_a_gap_in_the_track():
     with _Occluded(set(range(20, 28))) as src:
         seq = extract_sequence(src, "movenet")
-    assert [t.id for t in seq.tracks] == [0, 1]
-    woman = max(seq.tracks, key=lambda t: np.nanmean(t.keypoints[..., 1]))
-    man = min(seq.tracks, key=lambda t: np.nanmean(t.keypoints[..., 1]))
+    # ids 0 and 1 are the two people in front, a third track the one far behind (see above)
+    assert [t.id for t in seq.tracks][:2] == [0, 1] and len(seq.tracks) <= 3
+    front = seq.tracks[:2]
+    woman = max(front, key=lambda t: np.nanmean(t.keypoints[..., 1]))
+    man = min(front, key=lambda t: np.nanmean(t.keypoints[..., 1]))
     assert (woman.start, woman.end) == (0, 50) and (man.start, man.end) == (0, 50)
     seen = (woman.keypoints[..., 2] > 0).any(-1)
     assert np.flatnonzero(~seen).tolist() == list(range(20, 28))

@@ -3,7 +3,8 @@ import cv2
 import numpy as np
 import pytest
 
-from gesturelets.inference.geometry import check_frame, fit_size, letterbox, padded_size, plan_letterbox
+from gesturelets.inference.geometry import (check_frame, fit_frame, fit_size, letterbox, oriented_size, padded_size,
+                                            plan_letterbox)
 
 
 @pytest.mark.parametrize("src,box,expected", [
@@ -86,3 +87,18 @@ def test_resize_happens_once_at_original_resolution():
     big = cv2.resize(frame, (1280, 960), interpolation=cv2.INTER_NEAREST)
     img2, lb2 = letterbox(big, (320, 240), 16)
     assert img2.shape == (240, 320, 3) and lb2.scale_x == 0.25
+
+
+@pytest.mark.parametrize("src,size,box,fitted", [
+    ((1088, 1920), (320, 240), (240, 320), (181, 320)),
+    ((1088, 1920), (240, 320), (240, 320), (181, 320)),     # the order of the two sides does not matter
+    ((1920, 1080), (240, 320), (320, 240), (320, 180)),
+    ((500, 500), (320, 240), (320, 240), (240, 240)),       # square: landscape
+    ((319, 425), (640, 480), (480, 640), (480, 639)),       # small frames are enlarged (the models' choice)
+])
+def test_the_box_turns_with_the_frame(src, size, box, fitted):
+    assert oriented_size(*src, size) == box
+    assert fit_frame(*src, size) == fitted
+    lb = plan_letterbox(*src, size, 32)
+    assert (lb.resized_width, lb.resized_height) == fitted
+    assert (lb.tensor_width % 32, lb.tensor_height % 32) == (0, 0)

@@ -34,15 +34,27 @@ def fixture_frame():
 
 
 @pytest.fixture(scope="module")
+def portrait_frame():
+    """Frame 40 of the shipped portrait Pose2Sim clip (360x640): a man walking, a woman in front,
+    and a third person standing far behind on the left edge (box checked by eye)."""
+    cap = cv2.VideoCapture(str(FIXTURES / "pose2sim_multiperson.mp4"))
+    for _ in range(41):
+        ok, frame = cap.read()
+        assert ok
+    cap.release()
+    return frame
+
+
+@pytest.fixture(scope="module")
 def coco(shared_data):
     root = shared_data / COCO
     gt = json.loads((root / "test_coco.json").read_text())
     images = [(im, cv2.imread(str(root / im["file_name"]))) for im in gt["images"]]
-    return gt, images
+    return gt, images, root
 
 
 def coco_oks(model, coco):
-    gt, images = coco
+    gt, images = coco[:2]
     values = []
     for im, frame in images:
         people = model(frame)
@@ -69,7 +81,7 @@ def test_keypoints_match_coco_annotations(coco, name, size, bound):
 @pytest.mark.shared_data
 def test_single_person_image_is_precise(coco, models):
     """000000000785.jpg: one skier, all 17 joints labelled; both models get OKS >= 0.8."""
-    gt, images = coco
+    gt, images = coco[:2]
     (im, frame), = [x for x in images if x[0]["id"] == 785]
     (ann,) = [a for a in gt["annotations"] if a["image_id"] == 785]
     for name, model in models.items():
@@ -178,3 +190,57 @@ def test_movenet_tensor_is_a_multiple_of_32(models, fixture_frame):
     assert x.dtype == np.float32 and x.shape == (1, 240, 320, 3)
     # BGR for OpenPose, RGB for MoveNet
     assert np.allclose(models["movenet"].preprocess(fixture_frame)[0][0, 8:-8, :, ::-1], x[0], atol=0)
+
+
+def test_a_portrait_frame_is_processed_portrait(models, portrait_frame):
+    """320x240 names the long and the short side: the 360x640 frame is shrunk to 180x320 (not to
+    135x240 as a landscape box would), and at that size both networks find the person far behind
+    (about 45x160 px in the frame), whom the landscape box lost."""
+    behind = (0, 93, 46, 252)
+    for name, model in models.items():
+        x, lb = model.preprocess(portrait_frame)
+        assert (lb.resized_width, lb.resized_height) == (180, 320), name
+        assert x.shape[1:3] == (320, 192), name
+        people = model(portrait_frame)
+        assert len(people) == 3, (name, [p.box for p in people])
+        far = min(people, key=lambda p: p.box[0])
+        assert np.allclose(far.box, behind, atol=20), (name, far.box)
+
+
+def test_the_size_names_the_long_and_the_short_side():
+    assert pose_model_config("movenet", size="240x320").size == (320, 240)
+    assert pose_model_config({"name": "openpose", "size": (368, 432)}).size == (432, 368)
+
+
+@pytest.mark.shared_data
+def test_portrait_crops_of_coco_images(coco, tmp_path):
+    """Portrait windows (3:4, full height) cut from the COCO images around each annotated person,
+    the people beside them cut by the edges as in a crowded portrait frame (22 people in 10
+    images). MoveNet at 320x240 processes them portrait: AP 0.563 by COCO's protocol (0.510 when
+    they were fitted into a landscape box), and the people standing whole in a window get a better OKS
+    than in the landscape image they came from (0.83 against 0.75: 3/4 of their pixels instead of
+    1/2)."""
+    from portrait_crops import build, crop_annotation, windows
+    from gesturelets.inference.evaluation import coco_evaluate
+
+    root = coco[2]
+    ann = build(root / "test_coco.json", root, tmp_path)
+    model = load_pose_model("movenet", CPU2)
+    result = coco_evaluate(model, ann, tmp_path, verbose=False)
+    assert result["images"] == 10 and result["AP"] >= 0.54, result
+    gt, images = coco[:2]
+    protocol = model.protocol_model()
+    whole_landscape, whole_portrait = [], []
+    for im, frame in images:
+        landscape = [p.keypoints for p in protocol(frame)]
+        for x0, x1 in windows(im, gt["annotations"]):
+            portrait = [p.keypoints for p in protocol(np.ascontiguousarray(frame[:, x0:x1]))]
+            for a in gt["annotations"]:
+                bx, _, bw, _ = a["bbox"]
+                if a["image_id"] != im["id"] or not a["num_keypoints"] or bx < x0 or bx + bw > x1:
+                    continue
+                c = crop_annotation(a, x0, x1, im["height"])
+                whole_landscape.append(max(oks(p, np.array(a["keypoints"]), a["area"]) for p in landscape))
+                whole_portrait.append(max(oks(p, np.array(c["keypoints"]), c["area"]) for p in portrait))
+    assert len(whole_portrait) == 13
+    assert np.mean(whole_portrait) >= np.mean(whole_landscape), (whole_portrait, whole_landscape)

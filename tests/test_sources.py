@@ -33,12 +33,13 @@ def test_video_file_frames_timestamps_and_size():
 
 
 def test_resize_at_source_keeps_aspect_and_reports_scale():
+    # The portrait clip fits the processing size turned portrait (240x320), not 320x240.
     with open_source(str(CLIP), resize=(320, 240)) as src:
-        assert src.output_size == (135, 240)
+        assert src.output_size == (180, 320)
         frame = next(iter(src))
         assert (src.width, src.height) == (360, 640)  # still the original size
-    assert frame.image.shape == (240, 135, 3)
-    assert frame.scale == pytest.approx((360 / 135, 640 / 240))
+    assert frame.image.shape == (320, 180, 3)
+    assert frame.scale == pytest.approx((2.0, 2.0))
     # Never enlarges.
     with open_source(CLIP, resize=(1000, 1000)) as src:
         assert next(iter(src)).image.shape == (640, 360, 3)

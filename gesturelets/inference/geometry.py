@@ -9,6 +9,10 @@ rounding.
 
 The frame is resized ONCE, straight from its original size to the fitted processing size (a
 1920x1080 frame shrunk to 320x180 costs ~10 ms; doing it twice costs twice).
+
+A processing size names the long and the short side of a box, not its width and height: a
+portrait frame (taller than wide) is fitted into the box turned portrait (:func:`oriented_size`),
+so ``320x240`` gives a 1088x1920 frame 181x320 pixels instead of 136x240.
 """
 from __future__ import annotations
 
@@ -18,7 +22,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["Letterbox", "fit_size", "padded_size", "plan_letterbox", "letterbox", "check_frame", "shrink"]
+__all__ = ["Letterbox", "fit_size", "oriented_size", "fit_frame", "padded_size", "plan_letterbox", "letterbox",
+           "check_frame", "shrink"]
 
 #: Downscaling interpolation. INTER_AREA anti-aliases (better keypoints on big frames); see
 #: ``gesturelets bench`` for its cost against INTER_LINEAR.
@@ -71,6 +76,20 @@ def fit_size(width: int, height: int, max_width: int, max_height: int) -> tuple[
     w = min(max_width, max(1, int(round(width * scale))))
     h = min(max_height, max(1, int(round(height * scale))))
     return w, h
+
+
+def oriented_size(width: int, height: int, size: tuple[int, int]) -> tuple[int, int]:
+    """The processing box (w, h) for a ``width`` x ``height`` frame: ``size``'s long side along the
+    frame's long side (portrait for a frame taller than wide, landscape otherwise)."""
+    long_side, short_side = max(int(size[0]), int(size[1])), min(int(size[0]), int(size[1]))
+    return (short_side, long_side) if height > width else (long_side, short_side)
+
+
+def fit_frame(width: int, height: int, size: tuple[int, int]) -> tuple[int, int]:
+    """The size a ``width`` x ``height`` frame is processed at for processing size ``size``: fitted
+    (aspect kept) into the box of :func:`oriented_size`. Enlarges small frames; callers that only
+    shrink keep the frame when this is not smaller on both sides."""
+    return fit_size(width, height, *oriented_size(width, height, size))
 
 
 def padded_size(width: int, height: int, multiple: int) -> tuple[int, int]:
@@ -139,14 +158,15 @@ class Letterbox:
 
 def plan_letterbox(width: int, height: int, size: tuple[int, int], multiple: int = 1,
                    centre: bool = True) -> Letterbox:
-    """Plan the mapping of a ``width`` x ``height`` frame for processing size ``size`` (W, H).
+    """Plan the mapping of a ``width`` x ``height`` frame for processing size ``size`` (long and
+    short side, see :func:`oriented_size`).
 
-    The frame is fitted into ``size`` keeping its aspect ratio, then padded up to a multiple of
+    The frame is fitted into the box keeping its aspect ratio, then padded up to a multiple of
     ``multiple`` on each axis (centred when ``centre``, else at the right/bottom). A 320x240
     frame for MoveNet (multiple 32) becomes a 320x256 tensor; a 1920x1080 one a 320x180 image in
-    a 320x192 tensor.
+    a 320x192 tensor; a 1088x1920 one a 181x320 image in a 192x320 tensor.
     """
-    rw, rh = fit_size(width, height, int(size[0]), int(size[1]))
+    rw, rh = fit_frame(width, height, size)
     tw, th = padded_size(rw, rh, multiple)
     px, py = ((tw - rw) // 2, (th - rh) // 2) if centre else (0, 0)
     return Letterbox(width, height, rw, rh, tw, th, px, py)

@@ -14,7 +14,7 @@ import numpy as np
 
 from gesturelets.skeletons.joints import get_joint_set
 from gesturelets.skeletons.sequence_file import SkeletonSequence, Track
-from gesturelets.inference.geometry import check_frame, fit_size
+from gesturelets.inference.geometry import check_frame, fit_frame
 from gesturelets.inference.sources import Frame, FrameSource, SourceError, open_source
 from gesturelets.inference.tracker import Tracker, TrackerConfig
 from gesturelets.inference.types import Person, TrackedPerson
@@ -60,7 +60,7 @@ class PosePipeline:
         size = getattr(self.model, "size", None)
         sx = sy = 1.0
         if size is not None:
-            rw, rh = fit_size(w, h, int(size[0]), int(size[1]))
+            rw, rh = fit_frame(w, h, size)
             if rw < w and rh < h:
                 image = cv2.resize(image, (rw, rh), interpolation=cv2.INTER_AREA)
                 sx, sy = w / rw, h / rh

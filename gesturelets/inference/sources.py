@@ -6,7 +6,8 @@ of images, a webcam, or an RTSP/HTTP stream (all through OpenCV).
 ...         frame.index, frame.timestamp, frame.image.shape
 
 ``resize`` shrinks every frame ONCE, right after decoding, to fit the processing size (keeping the
-aspect ratio, never enlarging): a 1088x1920 frame costs ~10 ms to shrink, so do it once, early.
+aspect ratio, never enlarging; its long side along the frame's long side, as the pose model fits
+it): a 1088x1920 frame costs ~10 ms to shrink, so do it once, early.
 ``FrameSource.width``/``height`` stay the ORIGINAL frame size; ``Frame.scale`` says how to map
 pixels of ``Frame.image`` back to it.
 
@@ -26,7 +27,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from gesturelets.inference.geometry import fit_size
+from gesturelets.inference.geometry import fit_frame
 
 __all__ = [
     "Frame", "FrameSource", "SourceError", "VideoFileSource", "ImageSource", "ImageFolderSource",
@@ -113,7 +114,7 @@ class FrameSource:
             return None
         if self.resize is None:
             return self.width, self.height
-        w, h = fit_size(self.width, self.height, *self.resize)
+        w, h = fit_frame(self.width, self.height, self.resize)
         return (w, h) if w < self.width and h < self.height else (self.width, self.height)
 
     def _prepare(self, index: int, image: np.ndarray | None) -> np.ndarray:
@@ -141,7 +142,7 @@ class FrameSource:
                 self.width, self.height = w, h
             scale = (1.0, 1.0)
             if self.resize is not None:
-                rw, rh = fit_size(w, h, *self.resize)
+                rw, rh = fit_frame(w, h, self.resize)
                 if rw < w and rh < h:
                     image = cv2.resize(image, (rw, rh), interpolation=cv2.INTER_AREA)
                     w, h = rw, rh

@@ -11,6 +11,8 @@ from pathlib import Path
 from gesturelets.app.errors import UserError
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
+SIZE_HELP = ("processing size, long side x short side (default 320x240); a portrait frame is processed "
+             "portrait (240x320)")
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -142,7 +144,7 @@ def _register_extract(sub) -> None:
                                    "./<input name>.skeletons.json. The last stdout line is a JSON summary.")
     p.add_argument("input", help="video file, image, image folder, webcam index (0) or rtsp:// / http:// URL")
     p.add_argument("--model", default="movenet", help="pose model name (movenet, openpose; default movenet)")
-    p.add_argument("--size", type=_size, default=(320, 240), help="processing size WxH (default 320x240)")
+    p.add_argument("--size", type=_size, default=(320, 240), help=SIZE_HELP)
     p.add_argument("--out", default=None, help="skeleton-sequence file to write "
                                                "(default ./<input name>.skeletons.json)")
     p.add_argument("--render", default=None, help="also draw the skeletons and ids: OUT.mp4 (every frame) or "
@@ -183,7 +185,7 @@ def _register_coco_eval(sub) -> None:
     p.add_argument("--annotations", required=True, help="COCO keypoint annotation JSON")
     p.add_argument("--images", required=True, help="folder holding the annotated images")
     p.add_argument("--model", default="movenet", help="pose model name (movenet, openpose)")
-    p.add_argument("--size", type=_size, default=(320, 240), help="processing size WxH (default 320x240)")
+    p.add_argument("--size", type=_size, default=(320, 240), help=SIZE_HELP)
     p.set_defaults(func=_coco_eval)
 
 
@@ -235,7 +237,7 @@ def _register_bench(sub) -> None:
     p.add_argument("--models", default="movenet,openpose",
                    help="comma-separated model names, each optionally NAME@WxH for its own processing size "
                         "(first is the base of the speed ratio)")
-    p.add_argument("--size", type=_size, default=(320, 240), help="processing size WxH (default 320x240)")
+    p.add_argument("--size", type=_size, default=(320, 240), help=SIZE_HELP)
     p.add_argument("--video", default=None, help="video file (default: the shipped 640x480 Sports2D clip)")
     p.add_argument("--frames", type=int, default=200, help="timed frames (the clip loops; default 200)")
     p.add_argument("--warmup", type=int, default=10, help="untimed frames first (default 10)")

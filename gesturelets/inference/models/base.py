@@ -19,7 +19,8 @@ class BasePoseConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    #: processing resolution (W, H): frames are fitted into it (aspect kept), then padded
+    #: processing size (long side, short side): frames are fitted into this box turned like the
+    #: frame (aspect kept; a portrait frame gets it portrait), then padded. "240x320" reads as 320x240.
     size: tuple[int, int] = (320, 240)
     #: people scoring below this are dropped
     person_threshold: float = Field(default=0.2, ge=0.0, le=1.0)
@@ -47,7 +48,7 @@ class BasePoseConfig(BaseModel):
     def _check_size(cls, v: tuple[int, int]) -> tuple[int, int]:
         if v[0] < 16 or v[1] < 16 or v[0] > 4096 or v[1] > 4096:
             raise ValueError(f"processing size {v[0]}x{v[1]} out of range (16..4096 per side)")
-        return v
+        return max(v), min(v)
 
 
 def parse_size(text: str) -> tuple[int, int]:
