@@ -201,6 +201,30 @@ def test_tracks_on_the_real_multiperson_videos(shared_data, video):
         assert np.isfinite(hip).all(1).sum() >= 98
 
 
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_one_track_per_person_at_640x480(shared_data):
+    """Pose2Sim view 1 at 640x480 (361x640): MoveNet finds the third person far behind too, and
+    gives the woman in front two slots from the first frame (OKS 0.96 on their common joints); the
+    tracker keeps one track per person: three tracks, never two of them on one body."""
+    from gesturelets.inference.tracker import keypoint_sigmas, oks_matrix
+
+    with open_source(shared_data / "videos" / "pose2sim_cam01.mp4", resize=(640, 480)) as src:
+        seq = extract_sequence(src, {"name": "movenet", "size": "640x480"})
+    assert [t.id for t in seq.tracks] == [0, 1, 2]
+    sigmas = keypoint_sigmas(seq.joint_set)
+    for f in range(100):
+        here = [t.keypoints[f - t.start] for t in seq.tracks if t.start <= f < t.end]
+        here = [k for k in here if (k[:, 2] > 0).sum() >= 3]
+        for i, a in enumerate(here):
+            for b in here[i + 1:]:
+                va, vb = a[:, 2] > 0, b[:, 2] > 0
+                area = np.ptp(a[va, 0]) * np.ptp(a[va, 1])
+                o = oks_matrix(a[None, :, :2].astype(float), va[None], np.array([area]), b[None, :, :2].astype(float),
+                               vb[None], sigmas)[0, 0]
+                assert o < 0.5, (f, o)
+
+
 def test_extract_with_a_fisheye_calibration(tmp_path, capsys):
     cal = {"K": [[300.0, 0, 180], [0, 300.0, 320], [0, 0, 1]], "D": [0.05, -0.01, 0.0, 0.0], "size": [360, 640],
            "balance": 0.5}

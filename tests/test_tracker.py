@@ -165,6 +165,38 @@ def test_duplicate_detection_does_not_start_a_track():
     assert [tp.track_id for tp in out] == [0]
 
 
+@pytest.mark.parametrize("partial", [False, True])
+def test_one_body_found_twice_from_the_first_frame_gets_one_track(partial):
+    """Two detections of one body in the same frames from the start (MoveNet at 640x480 gives the
+    woman of the pose2sim clip two slots, OKS 0.96 on their common joints): both are births in
+    frame 0, and only the better one may start a track. The second may be partial (upper body)."""
+    rng = np.random.default_rng(3)
+    tracker = Tracker()
+    for f in range(12):
+        p = body(200, 400, 250, rng, 1.0)
+        dup = body(204, 403, 245, rng, 1.0)
+        dup.score = 0.5
+        if partial:
+            dup.keypoints[11:, 2] = 0.0
+        other = body(420, 420, 240, rng, 1.0)   # a second person beside, overlapping the box
+        out = tracker.update([dup, p, other], f)
+    assert [tp.track_id for tp in out] == [0, 1]
+    first = next(tp for tp in out if tp.person.keypoints[0, 0] < 300)
+    assert first.person.score == 0.8     # the better-scoring detection carries the track
+
+
+def test_two_people_hugging_keep_two_tracks():
+    """People overlapping as much as real ones do (two people hugging: OKS up to 0.33 and box
+    containment up to 0.93 between them) are not taken for one body."""
+    rng = np.random.default_rng(4)
+    tracker = Tracker()
+    for f in range(12):
+        a = body(300, 400, 260, rng, 1.0)
+        b = body(340, 405, 250, rng, 1.0, phase=2.0)
+        out = tracker.update([a, b], f)
+    assert [tp.track_id for tp in out] == [0, 1]
+
+
 def test_missing_joints_stay_missing_and_order_is_checked():
     tracker = Tracker(TrackerConfig(min_hits=1))
     p = body(200, 400, 250)

@@ -10,7 +10,11 @@ Per frame (``Tracker.update``):
 3. Hungarian assignment (``scipy.optimize.linear_sum_assignment``) on cost = 1 - similarity, first
    for the tracks seen in the previous frame, then for the lost ones (a lost track cannot steal a
    detection from a track that was just seen); pairs costlier than ``max_cost`` stay unmatched;
-4. an unmatched detection starts a tentative track; it is confirmed (and gets the next id, from 0
+4. an unmatched detection starts a tentative track unless it is a second detection of a body
+   already taken in this frame (OKS over their common joints, at the larger one's scale, above
+   ``birth_suppression``, with a detection matched or starting a track, best score first: at large
+   processing sizes MoveNet can give one body two slots, and both would otherwise start tracks in
+   the same frame); it is confirmed (and gets the next id, from 0
    upward) after ``min_hits`` consecutive hits; a tentative track that misses a frame is dropped;
    a confirmed track dies after ``max_age`` frames without a match (until then, a person who
    comes back keeps the id);
@@ -74,7 +78,9 @@ class TrackerConfig(BaseModel):
     lost_search: bool = Field(True, description="lost tracks match people inside their grown search area "
                                                 "(of similar size, any pose) instead of by IoU")
     birth_suppression: float = Field(0.6, ge=0, le=1, description="no new track from a detection whose OKS "
-                                                                  "with an already matched one is above this")
+                                                                  "(common joints, larger one's scale) with "
+                                                                  "one matched or born in the same frame is "
+                                                                  "above this: the same body twice")
     smoothing: bool = True
     fps: float = Field(30.0, gt=0, description="nominal frame rate: time base of the smoothing filter")
     min_cutoff: float = Field(1.0, gt=0, description="One-Euro cutoff (Hz) of a still joint")
@@ -280,6 +286,13 @@ class Tracker:
         rows, cols = linear_sum_assignment(cost)
         return [(tracks[r], int(d[c_])) for r, c_ in zip(rows, cols) if cost[r, c_] <= self.config.max_cost]
 
+    def _duplicate_oks(self, d: int, others: list[int], kps, valid, boxes) -> float:
+        """The highest OKS of detection ``d`` with any of ``others`` (their common joints, at the
+        larger box's scale, so that a partial second detection of a body counts too)."""
+        o = np.asarray(others)
+        area = np.maximum(_areas(boxes[o]), _areas(boxes[d:d + 1])).clip(1.0)
+        return float(oks_matrix(kps[o, :, :2], valid[o], area, kps[d:d + 1, :, :2], valid[d:d + 1], self.sigmas).max())
+
     def _smooth(self, track: _Track, frame: int, kp: np.ndarray, v: np.ndarray, box: np.ndarray) -> np.ndarray:
         out = kp.astype(np.float32, copy=True)
         out[~v, :2] = np.nan
@@ -346,17 +359,16 @@ class Tracker:
             if t.confirmed:
                 out.append(TrackedPerson(t.track_id, person))
 
-        # Births: unmatched detections with enough joints, unless they duplicate a matched person.
-        matched_d = sorted(used)
-        for d in remaining:
+        # Births: unmatched detections with enough joints, best first, unless they duplicate a
+        # person matched or born in this frame.
+        taken = sorted(used)
+        for d in sorted(remaining, key=lambda d: -people[d].score):
             if valid[d].sum() < c.min_keypoints:
                 continue
-            if matched_d and c.birth_suppression < 1:
-                area = np.array([max((boxes[d, 2] - boxes[d, 0]) * (boxes[d, 3] - boxes[d, 1]), 1.0)])
-                dup = oks_matrix(kps[d:d + 1, :, :2], valid[d:d + 1], area, kps[matched_d, :, :2],
-                                 valid[matched_d], self.sigmas)
-                if dup.max() > c.birth_suppression:
-                    continue
+            if taken and c.birth_suppression < 1 and \
+                    self._duplicate_oks(d, taken, kps, valid, boxes) > c.birth_suppression:
+                continue
+            taken.append(d)
             t = _Track(uid=self._next_uid, keypoints=kps[d], valid=valid[d], box=boxes[d], last_frame=frame,
                        filter=self._new_filter(), score=float(people[d].score))
             self._next_uid += 1
