@@ -168,7 +168,7 @@ def test_unknown_model_name_lists_known_ones():
         load_pose_model("posenet")
     with pytest.raises(ValueError):
         pose_model_config({"name": "yolo"})
-    assert POSE_MODEL_NAMES == ("movenet", "openpose")
+    assert POSE_MODEL_NAMES == ("movenet", "openpose", "yolo-pose")
 
 
 def test_configs_are_a_discriminated_union():

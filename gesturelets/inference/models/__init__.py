@@ -6,6 +6,9 @@ Each plugin is a module with a pydantic config (discriminated by ``name``) and a
     model = load_pose_model("movenet")                       # default config
     model = load_pose_model({"name": "openpose", "size": "432x368"})
     people = model(frame_bgr)                                # list[Person], original pixels
+
+``yolo-pose`` runs a file the user builds (its weights are AGPL-3.0 and do not ship; see
+:mod:`.yolo`); loading it without one raises :class:`PoseWeightsError` saying how to build it.
 """
 from __future__ import annotations
 
@@ -13,15 +16,18 @@ from typing import Annotated, Any, Union
 
 from pydantic import Field, TypeAdapter
 
-from gesturelets.inference.models.base import BasePoseConfig, PoseModel, parse_size
+from gesturelets.inference.models.base import BasePoseConfig, PoseModel, PoseWeightsError, parse_size
 from gesturelets.inference.models.movenet import MoveNet, MoveNetConfig
 from gesturelets.inference.models.openpose import OpenPose, OpenPoseConfig
+from gesturelets.inference.models.yolo import YoloPose, YoloPoseConfig
 
 __all__ = [
     "PoseModel",
     "PoseModelConfig",
     "MoveNetConfig",
     "OpenPoseConfig",
+    "YoloPoseConfig",
+    "PoseWeightsError",
     "POSE_MODEL_NAMES",
     "DEFAULT_POSE_MODEL",
     "MODELS",
@@ -35,11 +41,12 @@ __all__ = [
 MODELS: dict[str, tuple[type[BasePoseConfig], type[PoseModel]]] = {
     "movenet": (MoveNetConfig, MoveNet),
     "openpose": (OpenPoseConfig, OpenPose),
+    "yolo-pose": (YoloPoseConfig, YoloPose),
 }
 POSE_MODEL_NAMES: tuple[str, ...] = tuple(MODELS)
 DEFAULT_POSE_MODEL = "movenet"
 
-PoseModelConfig = Annotated[Union[MoveNetConfig, OpenPoseConfig], Field(discriminator="name")]
+PoseModelConfig = Annotated[Union[MoveNetConfig, OpenPoseConfig, YoloPoseConfig], Field(discriminator="name")]
 _ADAPTER: TypeAdapter = TypeAdapter(PoseModelConfig)
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -12,6 +13,21 @@ from gesturelets.inference.geometry import Letterbox, check_frame
 from gesturelets.inference.types import Person
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+
+
+def user_weights_dir() -> Path:
+    """Where pose weights that cannot ship (a user builds them) live by default:
+    ``pose-models/`` in the data folder (``GESTURE_DATA_DIR``, else ``$XDG_DATA_HOME/gesturelets``,
+    else ``~/.local/share/gesturelets``), the service's data folder."""
+    data = os.environ.get("GESTURE_DATA_DIR")
+    if not data:
+        data = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share") / "gesturelets"
+    return Path(data).expanduser() / "pose-models"
+
+
+class PoseWeightsError(ValueError):
+    """A pose model's weights file is missing or is not what the plugin runs (the message says
+    which, and how to get the right one)."""
 
 
 class BasePoseConfig(BaseModel):
