@@ -1,6 +1,8 @@
 """What every pose model plugin shares: the session, the three stages, and the call."""
 from __future__ import annotations
 
+import copy
+import os
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -13,12 +15,28 @@ from gesturelets.inference.types import Person
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 
 
+def user_weights_dir() -> Path:
+    """Where pose weights that cannot ship (a user builds them) live by default:
+    ``pose-models/`` in the data folder (``GESTURE_DATA_DIR``, else ``$XDG_DATA_HOME/gesturelets``,
+    else ``~/.local/share/gesturelets``), the service's data folder."""
+    data = os.environ.get("GESTURE_DATA_DIR")
+    if not data:
+        data = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share") / "gesturelets"
+    return Path(data).expanduser() / "pose-models"
+
+
+class PoseWeightsError(ValueError):
+    """A pose model's weights file is missing or is not what the plugin runs (the message says
+    which, and how to get the right one)."""
+
+
 class BasePoseConfig(BaseModel):
     """Fields every pose model config has."""
 
     model_config = ConfigDict(extra="forbid")
 
-    #: processing resolution (W, H): frames are fitted into it (aspect kept), then padded
+    #: processing size (long side, short side): frames are fitted into this box turned like the
+    #: frame (aspect kept; a portrait frame gets it portrait), then padded. "240x320" reads as 320x240.
     size: tuple[int, int] = (320, 240)
     #: people scoring below this are dropped
     person_threshold: float = Field(default=0.2, ge=0.0, le=1.0)
@@ -26,6 +44,13 @@ class BasePoseConfig(BaseModel):
     keypoint_threshold: float = Field(default=0.1, ge=0.0, le=1.0)
     #: an .onnx file to use instead of the shipped weights
     weights: str | None = None
+
+    #: The thresholds that only drop what the network found (a person below ``person_threshold``,
+    #: a joint below ``keypoint_threshold``), with the values COCO's protocol evaluates them at:
+    #: everything kept, each joint with its score, since AP ranks people by score and OKS needs
+    #: every joint's guess. The live output is the protocol's with the live values applied
+    #: (:func:`apply_thresholds`). Thresholds not named here shape what is found.
+    protocol: ClassVar[dict[str, float]] = {"person_threshold": 0.0, "keypoint_threshold": 0.0}
 
     @field_validator("size", mode="before")
     @classmethod
@@ -39,7 +64,7 @@ class BasePoseConfig(BaseModel):
     def _check_size(cls, v: tuple[int, int]) -> tuple[int, int]:
         if v[0] < 16 or v[1] < 16 or v[0] > 4096 or v[1] > 4096:
             raise ValueError(f"processing size {v[0]}x{v[1]} out of range (16..4096 per side)")
-        return v
+        return max(v), min(v)
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -72,6 +97,25 @@ class PoseModel:
         self.session = create_session(path, execution)
         self.input_name = self.session.get_inputs()[0].name
         self.output_names = [o.name for o in self.session.get_outputs()]
+        self._configure()
+
+    def _configure(self) -> None:
+        """Derive whatever the plugin precomputes from ``self.config`` (after a config change)."""
+
+    def with_overrides(self, **overrides: Any) -> "PoseModel":
+        """This model with some config fields changed (validated), sharing its network session."""
+        clone = copy.copy(self)
+        clone.config = type(self.config).model_validate({**self.config.model_dump(), **overrides})
+        clone._configure()
+        return clone
+
+    def protocol_model(self) -> "PoseModel":
+        """This model as COCO's protocol evaluates it (see ``BasePoseConfig.protocol``)."""
+        return self.with_overrides(**self.config.protocol)
+
+    def live_thresholds(self) -> dict[str, float]:
+        """This model's values of the thresholds its protocol output is filtered by live."""
+        return {k: getattr(self.config, k) for k in self.config.protocol}
 
     @property
     def size(self) -> tuple[int, int]:
@@ -93,6 +137,25 @@ class PoseModel:
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name} {self.size[0]}x{self.size[1]}>"
+
+
+def apply_thresholds(people: list[Person], person_threshold: float | None = None,
+                     keypoint_threshold: float | None = None) -> list[Person]:
+    """People scoring below ``person_threshold`` dropped; joints scoring below ``keypoint_threshold``
+    made missing (NaN, score 0), the box kept. None leaves that part as it is."""
+    out = []
+    for p in people:
+        if person_threshold is not None and p.score < person_threshold:
+            continue
+        if keypoint_threshold is not None:
+            kp = np.array(p.keypoints, dtype=np.float32, copy=True)
+            low = ~(kp[:, 2] >= keypoint_threshold)
+            if low.any():
+                kp[low, :2] = np.nan
+                kp[low, 2] = 0.0
+                p = Person(keypoints=kp, box=p.box, score=p.score)
+        out.append(p)
+    return out
 
 
 def person_from_keypoints(kp: np.ndarray, score: float, box: tuple[float, float, float, float] | None = None) -> Person:
