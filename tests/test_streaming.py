@@ -121,6 +121,11 @@ def test_jpeg_size_and_reduced_decode():
     assert image.shape[:2] == (180, 320)
     image, size = decode_frame(data, target=(640, 480))
     assert image.shape[:2] == (360, 640) and size == (1280, 720)
+    # portrait: the box is turned (240x320), so 1080x1920 fits at 1/6 -> decoded at 1/4 (270x480),
+    # not at 1/8 (135x240, which the model would have to enlarge)
+    tall = np.random.default_rng(1).integers(0, 255, (1920, 1080, 3), dtype=np.uint8)
+    image, size = decode_frame(cv2.imencode(".jpg", tall)[1].tobytes(), target=(320, 240))
+    assert size == (1080, 1920) and image.shape[:2] == (480, 270)
     png = cv2.imencode(".png", big[:100, :100])[1].tobytes()
     assert jpeg_size(png) is None
     image, size = decode_frame(png, target=(320, 240))

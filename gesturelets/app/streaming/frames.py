@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gesturelets.inference.geometry import oriented_size
+
 
 class FrameDecodeError(ValueError):
     """A binary frame that is neither JPEG nor PNG (or is truncated)."""
@@ -42,9 +44,10 @@ def jpeg_size(data: bytes) -> tuple[int, int] | None:
 def decode_frame(data: bytes, target: tuple[int, int] | None = None) -> tuple[np.ndarray, tuple[int, int]]:
     """Decode a JPEG/PNG message into BGR; return (image, (original width, original height)).
 
-    Resize early: a JPEG much larger than the pose model's processing size ``target`` (W, H) is
-    decoded at 1/2, 1/4 or 1/8 scale by the JPEG decoder itself (never below what the model's
-    resize-to-fit would keep), which is far cheaper than decoding 1080p and shrinking it.
+    Resize early: a JPEG much larger than the pose model's processing size ``target`` (long and
+    short side, turned like the frame) is decoded at 1/2, 1/4 or 1/8 scale by the JPEG decoder
+    itself (never below what the model's resize-to-fit would keep), which is far cheaper than
+    decoding 1080p and shrinking it.
     """
     import cv2
 
@@ -55,7 +58,8 @@ def decode_frame(data: bytes, target: tuple[int, int] | None = None) -> tuple[np
     size = jpeg_size(data)
     if size is not None and target is not None:
         w, h = size
-        fit = min(target[0] / w, target[1] / h)
+        tw, th = oriented_size(w, h, target)
+        fit = min(tw / w, th / h)
         for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
                                 (2, cv2.IMREAD_REDUCED_COLOR_2)):
             if factor * fit <= 1.0:
