@@ -135,6 +135,21 @@ def test_jpeg_size_and_reduced_decode():
             decode_frame(bad, target=(320, 240))
 
 
+def test_stream_client_shrinks_frames_into_the_box_turned_like_them():
+    from gesturelets.app.stream_client import _encode
+
+    def encoded(h: int, w: int, size) -> tuple[int, int]:
+        image = np.zeros((h, w, 3), dtype=np.uint8)
+        out = cv2.imdecode(np.frombuffer(_encode(image, size, 80), dtype=np.uint8), cv2.IMREAD_COLOR)
+        return out.shape[1], out.shape[0]
+
+    assert encoded(1080, 1920, (320, 240)) == (320, 180)
+    assert encoded(1920, 1080, (320, 240)) == (180, 320)  # portrait: 240x320, not 135x240
+    assert encoded(1920, 1080, (240, 320)) == (180, 320)  # the box names its sides, either order
+    assert encoded(200, 100, (320, 240)) == (100, 200)  # never enlarged
+    assert encoded(1920, 1080, None) == (1080, 1920)
+
+
 def test_latest_slot_replaces_and_counts():
     from gesturelets.app.streaming.slot import LatestSlot
 

@@ -63,11 +63,15 @@ class Feed:
 
 
 def _encode(image: np.ndarray, size: tuple[int, int] | None, quality: int) -> bytes:
+    """JPEG of ``image``, first shrunk to fit ``size`` (long and short side, turned like the frame)."""
     import cv2
+
+    from gesturelets.inference.geometry import oriented_size
 
     if size is not None:
         h, w = image.shape[:2]
-        s = min(size[0] / w, size[1] / h)
+        tw, th = oriented_size(w, h, size)
+        s = min(tw / w, th / h)
         if s < 1.0:
             image = cv2.resize(image, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
     ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
@@ -477,8 +481,9 @@ def register_parser(sub: Any) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to run, looping the video (soak test); overrides the one-pass default")
     p.add_argument("--size", default="320x240",
-                   help="shrink frames to fit WxH before encoding, as the tablet should (default 320x240; "
-                        "'original' keeps the video's size)")
+                   help="shrink frames to fit LONGxSHORT before encoding, the box turned like the frame (a "
+                        "portrait video fits 240x320), as the tablet should (default 320x240; 'original' keeps "
+                        "the video's size)")
     p.add_argument("--quality", type=int, default=80, help="JPEG quality (default 80)")
     p.add_argument("--model", default=None, help="hello: gesture model id (default: the active model)")
     p.add_argument("--pose-model", default=None, help="hello: pose model name (default: the server's)")
