@@ -207,6 +207,17 @@ def test_a_portrait_frame_is_processed_portrait(models, portrait_frame):
         assert np.allclose(far.box, behind, atol=20), (name, far.box)
 
 
+def test_warm_up_runs_each_orientation_a_free_size_network_sees():
+    """The shipped networks take any input size, so a portrait frame is a new input shape: the
+    warm-up runs one landscape and one portrait frame through the model itself."""
+    model = load_pose_model("movenet", CPU2)
+    shapes = []
+    infer = model.infer
+    model.infer = lambda tensor: shapes.append(tensor.shape) or infer(tensor)
+    model.warm_up()
+    assert shapes == [(1, 256, 320, 3), (1, 320, 256, 3)]
+
+
 def test_the_size_names_the_long_and_the_short_side():
     assert pose_model_config("movenet", size="240x320").size == (320, 240)
     assert pose_model_config({"name": "openpose", "size": (368, 432)}).size == (432, 368)

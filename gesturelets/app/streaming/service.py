@@ -10,8 +10,6 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from gesturelets.app import metrics
 from gesturelets.app.streaming.processor import GestureRef, StreamConfig
 from gesturelets.app.streaming.protocol import HelloMessage
@@ -57,8 +55,7 @@ class StreamService:
             if model is None:
                 from gesturelets.inference.models import load_pose_model
                 model = load_pose_model(name)
-                w, h = model.size
-                model(np.zeros((h, w, 3), dtype=np.uint8))  # warm up: the first run is several times slower
+                model.warm_up()  # a landscape and a portrait frame
                 self._pose_models[name] = model
             return model
 

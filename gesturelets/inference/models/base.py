@@ -130,6 +130,16 @@ class PoseModel:
     def postprocess(self, outputs: list[np.ndarray], lb: Letterbox) -> list[Person]:  # pragma: no cover
         raise NotImplementedError
 
+    def warm_up(self) -> None:
+        """Run a blank frame in each orientation the network may see. The first run of an input
+        shape plans its memory, and on a GPU provider builds kernels or a TensorRT engine for it
+        (seconds): a network with a free input size sees a portrait frame as a new shape."""
+        w, h = self.size
+        self(np.zeros((h, w, 3), dtype=np.uint8))
+        spatial = self.session.get_inputs()[0].shape[1:]
+        if any(not isinstance(d, int) for d in spatial):
+            self(np.zeros((w, h, 3), dtype=np.uint8))
+
     def __call__(self, frame: np.ndarray) -> list[Person]:
         frame = check_frame(frame)
         tensor, lb = self.preprocess(frame)
