@@ -11,6 +11,7 @@ Usage from the streaming code::
     metrics.FRAME_LATENCY.labels(kind="stream").observe(seconds)   # receive -> result sent
     metrics.ACTIVE_STREAMS.labels(kind="stream").inc() / .dec()   # or "source" / "viewer"
     metrics.GESTURE_EVENTS.labels(label="waving").inc()
+    metrics.POSE_WORKER_FRAMES.labels(worker="0").inc()          # by the scheduler, per frame
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from prometheus_client import CONTENT_TYPE_LATEST
 
 __all__ = [
     "REGISTRY", "CONTENT_TYPE", "FRAMES_PROCESSED", "FRAMES_DROPPED", "FRAME_LATENCY", "ACTIVE_STREAMS",
-    "GESTURE_EVENTS", "JOBS", "HTTP_REQUESTS", "render",
+    "GESTURE_EVENTS", "POSE_WORKER_FRAMES", "JOBS", "HTTP_REQUESTS", "render",
 ]
 
 #: A registry of our own (not the process-global default), so importing twice or creating many apps in
@@ -43,6 +44,9 @@ ACTIVE_STREAMS = Gauge(
 GESTURE_EVENTS = Counter(
     "gesturelets_gesture_events_total", "Gesture events emitted by the online detector.", ["label"],
     registry=REGISTRY)
+POSE_WORKER_FRAMES = Counter(
+    "gesturelets_pose_worker_frames_total", "Frames of streams and sources each pose worker ran (its index).",
+    ["worker"], registry=REGISTRY)
 JOBS = Gauge(
     "gesturelets_jobs", "Background jobs by kind and state (refreshed at each scrape).", ["kind", "state"],
     registry=REGISTRY)

@@ -35,15 +35,23 @@ class LatestSlot:
         self._event.set()
         return replaced
 
-    async def get(self) -> Any:
-        """The next item, or None once closed."""
+    async def wait(self) -> bool:
+        """Until an item waits (True) or the slot is closed (False); the item stays in the slot."""
         while self._item is None:
             if self._closed:
-                return None
+                return False
             self._event.clear()
             await self._event.wait()
+        return True
+
+    def take(self) -> Any:
+        """The waiting item (None if there is none), taken out of the slot."""
         item, self._item = self._item, None
         return item
+
+    async def get(self) -> Any:
+        """The next item, or None once closed."""
+        return self.take() if await self.wait() else None
 
     def close(self) -> None:
         self._closed = True
