@@ -1,10 +1,12 @@
 """Live streaming against the real server on 127.0.0.1 (uvicorn in a subprocess, real MoveNet on
 onnxruntime): /ws/stream with JPEG and skeleton frames, latest-frame-wins, errors that keep the
-stream, auth, a vanishing client, model switch, server-side sources with two viewers, and the
-reference client ``gesturelets stream-client``."""
+stream, auth, a vanishing client, model switch, several streams on the pose workers, a clean stop
+while streams run, server-side sources with two viewers, and the reference client
+``gesturelets stream-client``."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import re
 import socket
@@ -170,6 +172,45 @@ def test_latest_slot_replaces_and_counts():
         assert await slot.get() is None
         assert slot.put({"n": 5, "events": []}) is False
     asyncio.run(main())
+
+
+def test_pose_workers_and_their_sessions_threads(monkeypatch):
+    """GESTURE_STREAM_WORKERS workers (default one per core); the pose sessions of frames that share
+    the cores have the cores divided among the workers as threads, a frame alone gets the default
+    session's; GESTURE_INTRA_OP_THREADS sets both (one session)."""
+    from gesturelets.app.settings import Settings
+    from gesturelets.app.streaming.service import StreamService
+    from gesturelets.inference.sessions import cpu_cores
+
+    def threads(model) -> int:
+        return model.session.get_session_options().intra_op_num_threads
+
+    monkeypatch.delenv("GESTURE_INTRA_OP_THREADS", raising=False)
+    monkeypatch.delenv("GESTURE_STREAM_WORKERS", raising=False)
+    services = []
+
+    def service(**kw) -> StreamService:
+        services.append(StreamService(Settings(), **kw))
+        return services[-1]
+
+    try:
+        assert service().workers == cpu_cores()
+        monkeypatch.setenv("GESTURE_STREAM_WORKERS", "3")
+        assert service().workers == services[-1].scheduler.workers == 3
+        svc = service(workers=2)
+        shared, alone = svc.pose_model("movenet"), svc.pose_model("movenet", alone=True)
+        assert threads(shared) == svc.pose_threads() == max(1, cpu_cores() // 2)
+        assert threads(alone) == svc.pose_threads(alone=True) == max(threads(shared), min(4, cpu_cores()))
+        assert (shared is alone) == (threads(shared) == threads(alone))
+        monkeypatch.setenv("GESTURE_INTRA_OP_THREADS", "3")
+        pinned = service(workers=2)
+        assert pinned.pose_threads() == pinned.pose_threads(alone=True) == 3
+        assert pinned.pose_model("movenet") is pinned.pose_model("movenet", alone=True)
+        assert threads(pinned.pose_model("movenet")) == 3
+    finally:
+        for svc in services:
+            svc.scheduler.close()
+            svc.pool.shutdown()
 
 
 def test_websocket_md_examples_are_valid_messages():
@@ -556,6 +597,69 @@ def test_url_source_that_ends_is_reconnected(live_server, http_stream_url):
             assert info["state"] in ("running", "retrying", "connecting") and (info["width"], info["height"]) == (640, 480)
         finally:
             http.delete(f"/api/sources/{sid}")
+
+
+# ---------------------------------------------------------------------------------------------
+# several streams on the pose workers
+
+
+def worker_frames(server) -> dict[str, float]:
+    text = httpx.get(server.base_url + "/metrics", timeout=10).text
+    return {w: float(v) for w, v in re.findall(r'^gesturelets_pose_worker_frames_total\{worker="(\d+)"\} '
+                                               r'([0-9.e+-]+)$', text, re.M)}
+
+
+def test_streams_share_the_pose_workers_each_in_order_none_twice(server_factory, jpeg_frames):
+    """Two pose workers, four streams flooding at once: each stream's results come in order, every
+    frame is answered once or counted dropped, both workers ran frames, and the workers ran exactly
+    the frames answered (none twice). A fifth stream sending one frame at a time meanwhile gets
+    every frame answered and none dropped: no stream waits behind another's backlog."""
+    srv = server_factory(GESTURE_STREAM_WORKERS="2")
+    n = 40
+    with contextlib.ExitStack() as stack:
+        socks = [stack.enter_context(ws(srv)) for _ in range(4)]
+        for sock in socks:
+            assert hello(sock)["type"] == "ready"
+        with ws(srv) as paced:
+            hello(paced)
+            for i in range(n):
+                for sock in socks:
+                    send_frame(sock, i, jpeg_frames[i % len(jpeg_frames)])
+            for i in range(8):
+                send_frame(paced, i, jpeg_frames[i])
+                msg, _ = recv_until(paced, lambda m: m["type"] in ("result", "error"))
+                assert msg["type"] == "result" and msg["frame_id"] == i and msg["dropped"] == 0, msg
+            total = 8
+            for sock in socks:
+                last, before = recv_until(sock, lambda m: m["type"] == "result" and m["frame_id"] == n - 1)
+                assert not [m for m in before if m["type"] == "error" and not m.get("warning")], before
+                ids = [m["frame_id"] for m in before if m["type"] == "result"] + [last["frame_id"]]
+                assert ids == sorted(set(ids)), ids
+                assert last["dropped"] + len(ids) == n
+                total += len(ids)
+    per_worker = worker_frames(srv)
+    assert set(per_worker) == {"0", "1"} and min(per_worker.values()) > 0, per_worker
+    assert sum(per_worker.values()) == total
+
+
+def test_server_stops_cleanly_while_streams_run(server_factory, jpeg_frames):
+    srv = server_factory(GESTURE_STREAM_WORKERS="2")
+    with contextlib.ExitStack() as stack:
+        socks = [stack.enter_context(ws(srv)) for _ in range(3)]
+        for sock in socks:
+            hello(sock)
+        for i in range(20):
+            for sock in socks:
+                send_frame(sock, i, jpeg_frames[i])
+        for sock in socks:
+            recv_until(sock, lambda m: m["type"] == "result")  # frames are being processed
+        srv.stop()
+        assert srv.process.returncode == 0, srv.log_tail()
+        assert "Traceback" not in srv.log_tail(100_000), srv.log_tail()
+        for sock in socks:
+            with pytest.raises(ConnectionClosed):
+                while True:
+                    sock.recv(timeout=TIMEOUT)
 
 
 # ---------------------------------------------------------------------------------------------

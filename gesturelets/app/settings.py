@@ -66,6 +66,10 @@ class Settings(BaseSettings):
     job_cancel_grace_s: float = Field(default=5.0, gt=0)
     max_skeleton_upload_frames: int = Field(default=200_000, gt=0)
     ws_max_message_bytes: int = Field(default=8 * 1024 * 1024, gt=0)
+    stream_workers: int | None = Field(
+        default=None, ge=1, le=256,
+        description="pose workers for live streams: frames of that many streams run at once (default: the CPU "
+                    "cores); the pose sessions get the cores divided among them as intra-op threads")
 
     @field_validator("cors_origins", "import_roots", mode="before")
     @classmethod

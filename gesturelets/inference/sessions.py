@@ -29,6 +29,8 @@ __all__ = [
     "create_session",
     "resolve_providers",
     "PROVIDER_NAMES",
+    "cpu_cores",
+    "env_threads",
 ]
 
 log = logging.getLogger(__name__)
@@ -91,11 +93,22 @@ _GRAPH_LEVELS = {
 }
 
 
-def _default_threads() -> int:
+def cpu_cores() -> int:
+    """The CPU cores this process may run on (its affinity, which a container's CPU set limits)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def env_threads() -> int | None:
+    """``GESTURE_INTRA_OP_THREADS``, when set: intra-op threads for every session."""
     env = os.environ.get("GESTURE_INTRA_OP_THREADS")
-    if env:
-        return max(1, int(env))
-    return max(1, min(4, os.cpu_count() or 1))
+    return max(1, int(env)) if env else None
+
+
+def _default_threads() -> int:
+    return env_threads() or max(1, min(4, cpu_cores()))
 
 
 class ExecutionConfig(BaseModel):

@@ -1,7 +1,7 @@
 """The per-stream work: one :class:`FrameProcessor` per stream (a tablet connection or a
 server-side source) turns each frame (a JPEG/PNG, a decoded image, or the tablet's own skeletons)
 into a ``result`` message: pose model, tracker, and the stream's :class:`~gesturelets.recognition.live.LiveDetector`.
-It runs in the service's pool, one call at a time per processor."""
+It runs on the service's pose workers (:mod:`.scheduler`), one call at a time per processor."""
 from __future__ import annotations
 
 import time
@@ -55,7 +55,7 @@ class GestureRef:
 
 class FrameProcessor:
     """Pose pipeline + tracker + online detector of ONE stream. Not thread-safe by design: the owner
-    runs one :meth:`process` at a time (in the service's pool)."""
+    runs one :meth:`process` at a time (on a pose worker, through its lane)."""
 
     def __init__(self, service: StreamService, config: StreamConfig, undistorter: Undistorter | None = None,
                  origin: str = "stream") -> None:
@@ -151,8 +151,9 @@ class FrameProcessor:
         return self._ensure_detector()
 
     # -- frames ---------------------------------------------------------------------------------
-    def process(self, item: WorkItem) -> tuple[dict, bool]:
-        """Process one frame; return (result message, gesture model changed before it)."""
+    def process(self, item: WorkItem, alone: bool = False) -> tuple[dict, bool]:
+        """Process one frame; return (result message, gesture model changed before it). ``alone``: no
+        other frame runs meanwhile, so the pose network may use every core."""
         start = time.perf_counter()
         changed = self.prepare()
         index = self.frame_index
@@ -168,6 +169,8 @@ class FrameProcessor:
                 image = item.data
                 sx, sy = item.scale
                 width, height = round(image.shape[1] * sx), round(image.shape[0] * sy)
+            # the same network in a session with the threads this frame may use (the tracker is the stream's)
+            self.pipeline.model = self.service.pose_model(self._config.pose_model, alone)
             people = self.pipeline.process(image, index)
             joint_set = self.pose_model.joint_set
             tracker = self.tracker

@@ -1,19 +1,23 @@
 """The app-wide :class:`StreamService` (``app.state.streaming``, made on first use by
-:func:`get_stream_service`): the thread pool all per-frame work runs in, the pose models shared by
-every stream, the gesture model each stream detects with, the event log, the open sessions and the
-server-side sources."""
+:func:`get_stream_service`): the pose workers every stream's frames run on (its
+:class:`~gesturelets.app.streaming.scheduler.FrameScheduler`), a small pool for the rest of the
+blocking work, the pose models shared by every stream, the gesture model each stream detects with,
+the event log, the open sessions and the server-side sources."""
 from __future__ import annotations
 
+import asyncio
 import logging
-import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
+
 from gesturelets.app import metrics
 from gesturelets.app.streaming.processor import GestureRef, StreamConfig
 from gesturelets.app.streaming.protocol import HelloMessage
+from gesturelets.app.streaming.scheduler import FrameScheduler
 from gesturelets.app.streaming.sources import SourceManager
+from gesturelets.inference.sessions import ExecutionConfig, cpu_cores, env_threads
 
 if TYPE_CHECKING:
     from fastapi import FastAPI
@@ -32,10 +36,15 @@ class StreamService:
         self.settings = settings
         self.state = state  # app.state: active_model, storage (read on use; the app may set them later)
         if workers is None:
-            workers = int(getattr(settings, "stream_workers", 0) or 0) or max(2, min(4, os.cpu_count() or 2))
+            workers = int(getattr(settings, "stream_workers", None) or 0) or cpu_cores()
         self.workers = workers
-        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="gesturelets-stream")
-        self._pose_models: dict[str, PoseModel] = {}
+        shared = env_threads() or max(1, cpu_cores() // workers)
+        self._pose_threads = {False: shared, True: max(shared, ExecutionConfig().threads)}
+        #: every stream's frames: ``workers`` pose workers going round the streams that have a frame
+        self.scheduler = FrameScheduler(workers)
+        #: everything else that blocks (loading models, the event log, previews), off the pose workers
+        self.pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="gesturelets-stream")
+        self._pose_models: dict[tuple[str, int], PoseModel] = {}  # (name, intra-op threads) -> model
         self._pose_lock = threading.Lock()
         self._gesture_cache: dict[str, GestureRef] = {}
         self._gesture_lock = threading.Lock()
@@ -49,14 +58,29 @@ class StreamService:
     def default_pose_model(self) -> str:
         return str(getattr(self.settings, "pose_model", None) or "movenet")
 
-    def pose_model(self, name: str) -> PoseModel:
+    def pose_threads(self, alone: bool = False) -> int:
+        """Intra-op threads of the streams' pose sessions (``GESTURE_INTRA_OP_THREADS`` overrides):
+        the cores shared among the workers, or for a frame that runs alone, the sessions' default
+        (every core, up to 4).
+        One session per model and thread count serves every worker at once."""
+        return self._pose_threads[alone]
+
+    def pose_model(self, name: str, alone: bool = False) -> PoseModel:
+        """The pose model ``name`` for a frame that shares the cores with others, or (``alone``) for
+        one that runs alone: the same network, in a session with more threads (a second session
+        only when the thread counts differ)."""
+        key = (name, self.pose_threads(alone))
+        model = self._pose_models.get(key)
+        if model is not None:  # the path of every frame: no lock
+            return model
         with self._pose_lock:
-            model = self._pose_models.get(name)
+            model = self._pose_models.get(key)
             if model is None:
                 from gesturelets.inference.models import load_pose_model
-                model = load_pose_model(name)
+
+                model = load_pose_model(name, ExecutionConfig(intra_op_threads=key[1]))
                 model.warm_up()  # a landscape and a portrait frame
-                self._pose_models[name] = model
+                self._pose_models[key] = model
             return model
 
     def gesture_model(self, model_id: str | None) -> GestureRef | None:
@@ -129,6 +153,7 @@ class StreamService:
                 raise ValueError(f"unknown gesture(s) {', '.join(map(repr, unknown))}; model "
                                  f"{ref.model_id} knows: {', '.join(known)}")
         self.pose_model(pose)  # load now: a bad weights file is an error here, not at the first frame
+        self.pose_model(pose, alone=True)
         ignored = sorted(set(hello.model_extra or {}))
         return StreamConfig(pose_model=pose, model_id=model_id, gestures=gestures, min_probability=min_p), ignored
 
@@ -176,7 +201,11 @@ class StreamService:
         await self.sources.aclose()
         for session in list(self.sessions):
             session.stop()
+        self.scheduler.close()
         self.pool.shutdown(wait=False, cancel_futures=True)
+        # each worker ends after its current frame (tens of milliseconds)
+        if not await asyncio.to_thread(self.scheduler.join, 5.0):
+            log.warning("a pose worker was still running a frame 5 s after shutdown")
 
 
 def get_stream_service(app: FastAPI) -> StreamService:

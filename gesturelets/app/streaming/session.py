@@ -182,13 +182,17 @@ class StreamSession:
 
     async def _process_loop(self) -> None:
         loop = asyncio.get_running_loop()
+        lane = self.service.scheduler.lane(self.slot)
         while True:
-            item = await self.slot.get()
-            if item is None:
+            if not await self.slot.wait():
                 return
-            processor = self.processor
+            processor = self.processor  # made before the first frame was put in the slot
+            done = await lane.next(processor.process)
+            if done is None:
+                return
+            item = done.item
             try:
-                result, changed = await loop.run_in_executor(self.service.pool, processor.process, item)
+                result, changed = done.result()
             except FrameDecodeError as e:
                 await self._error(str(e), frame_id=item.frame_id)
                 continue

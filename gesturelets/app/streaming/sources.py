@@ -273,14 +273,14 @@ class SourceRunner:
     # -- processing task --------------------------------------------------------------------------
     async def _process_loop(self) -> None:
         loop = asyncio.get_running_loop()
+        lane = self.service.scheduler.lane(self.slot)
         while True:
-            item = await self.slot.get()
-            if item is None:
+            done = await lane.next(self.processor.process)
+            if done is None:
                 return
+            item = done.item
             try:
-                result, changed = await loop.run_in_executor(self.service.pool, self.processor.process, item)
-            except asyncio.CancelledError:
-                raise
+                result, changed = done.result()
             except Exception as e:  # noqa: BLE001 - keep the source alive, show the error
                 log.exception("source %s: processing failed", self.id)
                 self.error = f"processing failed: {e}"
