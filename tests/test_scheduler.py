@@ -26,11 +26,13 @@ async def until(predicate) -> None:
 
 def test_workers_go_round_the_streams_that_have_a_frame():
     """One worker, three streams that always have a frame (one of them flooding): a strict rotation,
-    the flooding stream gets no more turns than the others, its extra frames are dropped."""
+    the flooding stream gets no more turns than the others, its extra frames are dropped; every
+    frame but the first started with another stream waiting (crowded)."""
     async def main():
         sched = FrameScheduler(1)
         slots = {name: LatestSlot() for name in "ABC"}
         order: list[str] = []
+        crowded_flags: list[bool] = []
 
         async def stream(name: str) -> None:
             lane = sched.lane(slots[name])
@@ -39,7 +41,8 @@ def test_workers_go_round_the_streams_that_have_a_frame():
                 for _ in range(6 if name == "A" else 1):  # A sends six frames for each of the others' one
                     slots[name].put((name, i))
                     i += 1
-                done = await lane.next(lambda item, alone: order.append(item[0]) or item)
+                done = await lane.next(lambda item, crowded: crowded_flags.append(crowded) or
+                                       order.append(item[0]) or item)
                 if done is None:
                     return
             slots[name].close()
@@ -47,12 +50,13 @@ def test_workers_go_round_the_streams_that_have_a_frame():
         await asyncio.wait_for(asyncio.gather(*(stream(n) for n in "ABC")), GUARD_S)
         sched.close()
         assert sched.join(GUARD_S)
-        return order, slots
+        return order, slots, crowded_flags
 
-    order, slots = asyncio.run(main())
+    order, slots, crowded = asyncio.run(main())
     assert order[:3] == ["A", "B", "C"]
     assert all(order[i] == order[i % 3] for i in range(len(order))), order
     assert slots["A"].dropped == 5 * order.count("A")
+    assert crowded[0] is False and all(crowded[1:27]), crowded
 
 
 def test_the_frame_taken_is_the_newest_when_a_worker_frees():
@@ -64,7 +68,7 @@ def test_the_frame_taken_is_the_newest_when_a_worker_frees():
         started: list = []
         ran: list = []
 
-        def work(item, alone):
+        def work(item, crowded):
             started.append(item)
             if item[0] in gates:
                 assert gates[item[0]].wait(GUARD_S)
@@ -97,8 +101,8 @@ def test_the_frame_taken_is_the_newest_when_a_worker_frees():
     assert dropped == 4
     assert ran.count(("Z", 4)) == 1 and not any(item[0] == "Z" and item[1] < 4 for item in ran)
     assert {done_x.worker, done_y.worker} == {0, 1}
-    # X started with nothing else running or waiting; Y and Z shared the cores
-    assert (done_x.alone, done_y.alone, done_z.alone) == (True, False, False)
+    # nothing else waited for a worker when X, Y, Z started (Z was the only one waiting)
+    assert (done_x.crowded, done_y.crowded, done_z.crowded) == (False, False, False)
 
 
 def test_frames_of_two_streams_run_at_once():
@@ -111,7 +115,7 @@ def test_frames_of_two_streams_run_at_once():
         for i, slot in enumerate(slots):
             slot.put(i)
 
-        def work(item, alone):
+        def work(item, crowded):
             barrier.wait()  # raises BrokenBarrierError unless the other frame gets here too
             return item
 
@@ -123,7 +127,7 @@ def test_frames_of_two_streams_run_at_once():
     results = asyncio.run(main())
     assert [r.error for r in results] == [None, None]
     assert sorted(r.worker for r in results) == [0, 1]
-    assert [r.alone for r in results] == [True, False]  # the second started while the first ran
+    assert [r.crowded for r in results] == [False, False]  # a worker was free for each
 
 
 def test_each_stream_in_order_one_frame_at_a_time_none_twice():
@@ -137,7 +141,7 @@ def test_each_stream_in_order_one_frame_at_a_time_none_twice():
         overlaps: list = []
         ran: list = []
 
-        def work(item, alone):
+        def work(item, crowded):
             stream, i = item
             with lock:
                 running[stream] = running.get(stream, 0) + 1
@@ -188,7 +192,7 @@ def test_an_error_reaches_its_stream_and_the_worker_goes_on():
         slot = LatestSlot()
         lane = sched.lane(slot)
 
-        def work(item, alone):
+        def work(item, crowded):
             if item == "bad":
                 raise ValueError("a malformed frame")
             return item.upper()
@@ -218,7 +222,7 @@ def test_close_answers_the_waiting_streams_and_the_workers_end():
         for i, slot in enumerate(slots):
             slot.put(i)
 
-        def work(item, alone):
+        def work(item, crowded):
             if item == 0:
                 assert gate.wait(GUARD_S)
             return item

@@ -175,9 +175,9 @@ def test_latest_slot_replaces_and_counts():
 
 
 def test_pose_workers_and_their_sessions_threads(monkeypatch):
-    """GESTURE_STREAM_WORKERS workers (default one per core); the pose sessions of frames that share
-    the cores have the cores divided among the workers as threads, a frame alone gets the default
-    session's; GESTURE_INTRA_OP_THREADS sets both (one session)."""
+    """GESTURE_STREAM_WORKERS workers (default one per core); while frames wait for a worker, the pose
+    sessions have the cores divided among the workers as threads, otherwise the default sessions';
+    GESTURE_INTRA_OP_THREADS sets both (one session)."""
     from gesturelets.app.settings import Settings
     from gesturelets.app.streaming.service import StreamService
     from gesturelets.inference.sessions import cpu_cores
@@ -198,14 +198,14 @@ def test_pose_workers_and_their_sessions_threads(monkeypatch):
         monkeypatch.setenv("GESTURE_STREAM_WORKERS", "3")
         assert service().workers == services[-1].scheduler.workers == 3
         svc = service(workers=2)
-        shared, alone = svc.pose_model("movenet"), svc.pose_model("movenet", alone=True)
-        assert threads(shared) == svc.pose_threads() == max(1, cpu_cores() // 2)
-        assert threads(alone) == svc.pose_threads(alone=True) == max(threads(shared), min(4, cpu_cores()))
-        assert (shared is alone) == (threads(shared) == threads(alone))
+        shared, wide = svc.pose_model("movenet", crowded=True), svc.pose_model("movenet")
+        assert threads(shared) == svc.pose_threads(crowded=True) == max(1, cpu_cores() // 2)
+        assert threads(wide) == svc.pose_threads() == max(threads(shared), min(4, cpu_cores()))
+        assert (shared is wide) == (threads(shared) == threads(wide))
         monkeypatch.setenv("GESTURE_INTRA_OP_THREADS", "3")
         pinned = service(workers=2)
-        assert pinned.pose_threads() == pinned.pose_threads(alone=True) == 3
-        assert pinned.pose_model("movenet") is pinned.pose_model("movenet", alone=True)
+        assert pinned.pose_threads() == pinned.pose_threads(crowded=True) == 3
+        assert pinned.pose_model("movenet") is pinned.pose_model("movenet", crowded=True)
         assert threads(pinned.pose_model("movenet")) == 3
     finally:
         for svc in services:

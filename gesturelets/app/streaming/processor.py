@@ -151,9 +151,9 @@ class FrameProcessor:
         return self._ensure_detector()
 
     # -- frames ---------------------------------------------------------------------------------
-    def process(self, item: WorkItem, alone: bool = False) -> tuple[dict, bool]:
-        """Process one frame; return (result message, gesture model changed before it). ``alone``: no
-        other frame runs meanwhile, so the pose network may use every core."""
+    def process(self, item: WorkItem, crowded: bool = False) -> tuple[dict, bool]:
+        """Process one frame; return (result message, gesture model changed before it). ``crowded``:
+        frames of other streams wait for a worker, so the pose network keeps to its share of the cores."""
         start = time.perf_counter()
         changed = self.prepare()
         index = self.frame_index
@@ -170,7 +170,7 @@ class FrameProcessor:
                 sx, sy = item.scale
                 width, height = round(image.shape[1] * sx), round(image.shape[0] * sy)
             # the same network in a session with the threads this frame may use (the tracker is the stream's)
-            self.pipeline.model = self.service.pose_model(self._config.pose_model, alone)
+            self.pipeline.model = self.service.pose_model(self._config.pose_model, crowded)
             people = self.pipeline.process(image, index)
             joint_set = self.pose_model.joint_set
             tracker = self.tracker

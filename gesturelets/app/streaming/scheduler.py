@@ -2,16 +2,17 @@
 
 A :class:`FrameScheduler` owns N worker threads (``GESTURE_STREAM_WORKERS``, default one per CPU
 core). Frames of different streams run on them truly at once: onnxruntime, OpenCV and numpy's
-heavy parts release the GIL, and the stream service's pose sessions have as many intra-op threads
-as a worker's share of the cores, so N frames at once fill N cores without their threads waiting
-on each other (a frame that runs alone gets a session with every core instead).
+heavy parts release the GIL. When frames wait for a worker, the stream service runs the pose
+network in a session with one worker's share of the cores as intra-op threads, so N frames at once
+fill N cores without their threads waiting on each other; otherwise in one with the default threads
+(a lone stream's frame gets every core).
 
 Each stream (a tablet connection or a server-side source) holds a :class:`Lane` on its
 :class:`~gesturelets.app.streaming.slot.LatestSlot`. ``await lane.next(fn)`` waits until the slot
 holds a frame and queues the lane; when a worker is free, the scheduler takes the slot's frame
 *then* (the newest one: frames that arrived while the lane waited for a worker replaced it and are
-counted as dropped) and runs ``fn(frame, alone)`` on that worker, ``alone`` saying that no other
-frame was running or waiting then (the frame may use every core). Lanes are served first come, first
+counted as dropped) and runs ``fn(frame, crowded)`` on that worker, ``crowded`` saying that
+frames of other lanes were still waiting for a worker then. Lanes are served first come, first
 served, and a lane has at most one frame queued or running until its owner asks for the next, so
 the workers go round the streams that have a frame: no stream waits behind another's backlog, a
 stream's frames are processed one at a time and in order (its tracker and gesture detector see them
@@ -45,7 +46,7 @@ class Processed:
     value: Any = None
     error: BaseException | None = None
     worker: int = 0  # which worker ran it
-    alone: bool = False  # no other frame was running or waiting when it started
+    crowded: bool = False  # frames of other lanes were waiting for a worker when it started
 
     def result(self) -> Any:
         """``fn``'s return value; raises what ``fn`` raised."""
@@ -57,7 +58,7 @@ class Processed:
 @dataclass
 class _Request:
     lane: Lane
-    fn: Callable[[Any, bool], Any]
+    fn: Callable[[Any, bool], Any]  # fn(item, crowded)
     future: asyncio.Future
     loop: asyncio.AbstractEventLoop
 
@@ -70,7 +71,7 @@ class Lane:
         self.slot = slot
 
     async def next(self, fn: Callable[[Any, bool], Any]) -> Processed | None:
-        """The slot's next frame, run through ``fn(frame, alone)`` on a free worker; None once the
+        """The slot's next frame, run through ``fn(frame, crowded)`` on a free worker; None once the
         slot or the scheduler is closed. Cancelling the caller gives the lane's turn up (a frame already
         running finishes, its result is dropped)."""
         if not await self.slot.wait():
@@ -126,9 +127,9 @@ class FrameScheduler:
             if item is None:  # the slot was closed meanwhile
                 request.future.set_result(None)
                 continue
-            alone = self._idle == self.workers and not any(not r.future.done() for r in self._ready)
+            crowded = any(not r.future.done() for r in self._ready)
             self._idle -= 1
-            self._jobs.put((request, item, alone))
+            self._jobs.put((request, item, crowded))
 
     def _finished(self, request: _Request, done: Processed) -> None:
         self._idle += 1
@@ -144,9 +145,9 @@ class FrameScheduler:
             job = self._jobs.get()
             if job is None:
                 return
-            request, item, alone = job
+            request, item, crowded = job
             try:
-                done = Processed(item, request.fn(item, alone), worker=index, alone=alone)
+                done = Processed(item, request.fn(item, crowded), worker=index, crowded=crowded)
             except BaseException as e:  # noqa: BLE001 - handed to the lane's owner, who reports it
                 done = Processed(item, error=e, worker=index)
             frames.inc()

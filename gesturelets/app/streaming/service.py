@@ -39,7 +39,7 @@ class StreamService:
             workers = int(getattr(settings, "stream_workers", None) or 0) or cpu_cores()
         self.workers = workers
         shared = env_threads() or max(1, cpu_cores() // workers)
-        self._pose_threads = {False: shared, True: max(shared, ExecutionConfig().threads)}
+        self._pose_threads = {True: shared, False: max(shared, ExecutionConfig().threads)}
         #: every stream's frames: ``workers`` pose workers going round the streams that have a frame
         self.scheduler = FrameScheduler(workers)
         #: everything else that blocks (loading models, the event log, previews), off the pose workers
@@ -58,18 +58,17 @@ class StreamService:
     def default_pose_model(self) -> str:
         return str(getattr(self.settings, "pose_model", None) or "movenet")
 
-    def pose_threads(self, alone: bool = False) -> int:
-        """Intra-op threads of the streams' pose sessions (``GESTURE_INTRA_OP_THREADS`` overrides):
-        the cores shared among the workers, or for a frame that runs alone, the sessions' default
-        (every core, up to 4).
-        One session per model and thread count serves every worker at once."""
-        return self._pose_threads[alone]
+    def pose_threads(self, crowded: bool = False) -> int:
+        """Intra-op threads of the streams' pose sessions (``GESTURE_INTRA_OP_THREADS`` overrides
+        both): the sessions' default (every core, up to 4), or while frames wait for a worker
+        (``crowded``), a worker's share of the cores. One session per model and thread count serves
+        every worker at once."""
+        return self._pose_threads[crowded]
 
-    def pose_model(self, name: str, alone: bool = False) -> PoseModel:
-        """The pose model ``name`` for a frame that shares the cores with others, or (``alone``) for
-        one that runs alone: the same network, in a session with more threads (a second session
-        only when the thread counts differ)."""
-        key = (name, self.pose_threads(alone))
+    def pose_model(self, name: str, crowded: bool = False) -> PoseModel:
+        """The pose model ``name`` in a session of :meth:`pose_threads` threads (the same network
+        either way; a second session only where the thread counts differ)."""
+        key = (name, self.pose_threads(crowded))
         model = self._pose_models.get(key)
         if model is not None:  # the path of every frame: no lock
             return model
@@ -153,7 +152,7 @@ class StreamService:
                 raise ValueError(f"unknown gesture(s) {', '.join(map(repr, unknown))}; model "
                                  f"{ref.model_id} knows: {', '.join(known)}")
         self.pose_model(pose)  # load now: a bad weights file is an error here, not at the first frame
-        self.pose_model(pose, alone=True)
+        self.pose_model(pose, crowded=True)
         ignored = sorted(set(hello.model_extra or {}))
         return StreamConfig(pose_model=pose, model_id=model_id, gestures=gestures, min_probability=min_p), ignored
 
