@@ -252,7 +252,7 @@ def test_openpose_json_body25_and_coco18(tmp_path):
 
 
 def test_spec_errors(tmp_path):
-    with pytest.raises(D.DatasetError, match="known prefixes: msr-action3d:PATH, ntu:PATH, openpose-json:PATH"):
+    with pytest.raises(D.DatasetError, match="known prefixes: msr-action3d:PATH, ntu:PATH, pku-mmd:PATH, openpose-json:PATH"):
         D.load_data("kinetics:/somewhere")
     with pytest.raises(FileNotFoundError, match="msr-action3d: /no/such/folder does not exist"):
         D.load_data("msr-action3d:/no/such/folder")

@@ -151,9 +151,10 @@ class Dataset(BaseModel):
 class DatasetImport(BaseModel):
     model_config = ConfigDict(extra="forbid")
     path: str = Field(min_length=1, max_length=4096,
-                      description="a folder (or .tar.gz) on the server, under DATA_DIR/import or GESTURE_IMPORT_ROOTS")
+                      description="a folder (or an MSR Action3D .tar.gz, a PKU-MMD .tar.xz) on the server, under "
+                                  "DATA_DIR/import or GESTURE_IMPORT_ROOTS")
     name: str | None = Field(None, min_length=1, max_length=200)
-    format: Literal["auto", "skeleton-sequence", "msr-action3d", "ntu", "openpose-json"] = "auto"
+    format: Literal["auto", "skeleton-sequence", "msr-action3d", "ntu", "pku-mmd", "openpose-json"] = "auto"
     split: Literal["cross-subject", "random"] = Field(
         "cross-subject", description="cross-subject: every second subject is test (falls back to random when "
                                      "subjects are unknown); random: test_fraction of the clips")

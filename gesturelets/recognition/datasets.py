@@ -1,10 +1,11 @@
-"""Dataset loaders: MSR Action3D, NTU RGB+D ``.skeleton``, OpenPose JSON folders, skeleton-sequence files.
+"""Dataset loaders: MSR Action3D, NTU RGB+D ``.skeleton``, PKU-MMD, OpenPose JSON folders, skeleton-sequence files.
 
 Everything becomes :class:`~gesturelets.skeletons.sequence_file.SkeletonSequence` objects. MSR Action3D and NTU takes
 carry one segment per take labelled by the action name (MSR ``"high arm wave"``, NTU
 ``"drink water"``) and ``meta`` with ``dataset``, ``subject`` (an int: MSR ``sNN``, NTU ``Pnnn``;
 ``seq.subject`` reads it), ``action`` (int code), ``take``/``file`` and, for NTU, ``setup``,
-``camera``, ``replication``, ``body_ids``.
+``camera``, ``replication``, ``body_ids``. PKU-MMD takes are continuous recordings of many actions
+(see :func:`load_pku_mmd`).
 
 Mirroring: both Kinect datasets label joints from the person's point of view but their images are
 mirror images (MSR depth pixels and NTU colour pixels show the person's right side on the image's
@@ -35,8 +36,9 @@ from gesturelets.skeletons.joints import get_joint_set, to_canonical
 from gesturelets.skeletons.sequence_file import Segment, SkeletonFormatError, SkeletonSequence, Track, read_skeleton_file
 
 __all__ = [
-    "DatasetError", "MSR_ACTIONS", "NTU_ACTIONS", "KNOWN_PREFIXES", "MSR_KNOWN_BAD",
-    "load_data", "load_msr_action3d", "load_ntu_skeleton", "load_openpose_json", "load_skeleton_files",
+    "DatasetError", "MSR_ACTIONS", "NTU_ACTIONS", "PKU_ACTIONS", "PKU_TARGETS", "PKU_INTERACTIONS", "KNOWN_PREFIXES",
+    "MSR_KNOWN_BAD", "load_data", "load_msr_action3d", "load_ntu_skeleton", "load_pku_mmd", "load_openpose_json",
+    "load_skeleton_files", "kinect2_intrinsics", "PKU_TAKE",
     "labelled_examples", "project_pinhole",
 ]
 
@@ -79,11 +81,32 @@ NTU_ACTIONS = dict(enumerate([
     "walking towards each other", "walking apart from each other",
 ], start=1))
 
-KNOWN_PREFIXES = ("msr-action3d", "ntu", "openpose-json")
+# PKU-MMD phase 1 action names (its actions.csv; used where the file is not beside the data)
+PKU_ACTIONS = dict(enumerate([
+    "bow", "brushing hair", "brushing teeth", "check time (from watch)", "cheer up", "clapping",
+    "cross hands in front (say stop)", "drink water", "drop", "eat meal/snack", "falling",
+    "giving something to other person", "hand waving", "handshaking", "hopping (one foot jumping)",
+    "hugging other person", "jump up", "kicking other person", "kicking something",
+    "make a phone call/answer phone", "pat on back of other person", "pickup", "playing with phone/tablet",
+    "point finger at the other person", "pointing to something with finger", "punching/slapping other person",
+    "pushing other person", "put on a hat/cap", "put something inside pocket", "reading", "rub two hands together",
+    "salute", "sitting down", "standing up", "take off a hat/cap", "take off glasses", "take off jacket",
+    "take out something from pocket", "taking a selfie", "tear up paper", "throw", "touch back (backache)",
+    "touch chest (stomachache/heart pain)", "touch head (headache)", "touch neck (neckache)", "typing on a keyboard",
+    "use a fan (with hand or paper)/feeling warm", "wear jacket", "wear on glasses", "wipe face", "writing",
+], start=1))
+# the PKU-MMD actions that are this project's gestures, by default named as the gestures
+PKU_TARGETS = {1: "bowing", 6: "clapping", 8: "drinking", 13: "waving", 17: "jumping"}
+# the two-person actions: both bodies act (and both get the label)
+PKU_INTERACTIONS = frozenset({12, 14, 16, 18, 21, 24, 26, 27})
+
+KNOWN_PREFIXES = ("msr-action3d", "ntu", "pku-mmd", "openpose-json")
 
 _MSR_NAME = re.compile(r"a(\d\d)_s(\d\d)_e(\d\d)_skeleton(3D)?\.txt$", re.IGNORECASE)
 _NTU_NAME = re.compile(r"S(\d{3})C(\d{3})P(\d{3})R(\d{3})A(\d{3})", re.IGNORECASE)
 _OPENPOSE_FRAME = re.compile(r"(\d+)_keypoints\.json$")
+# a PKU-MMD take's file name (skeleton and label files alike): recording NNNN, view L/M/R
+PKU_TAKE = re.compile(r"(\d{4})-([LMR])\.txt$", re.IGNORECASE)
 # Kinect v1 depth camera at 320x240 (MSR Action3D): focal length in pixels, principal point.
 KINECT1_320 = (285.63, 160.0, 120.0, 320, 240)
 # Camera space -> Kinect v2 colour pixels (NTU RGB+D): focal length, principal point, size. Least-squares
@@ -403,6 +426,258 @@ def load_ntu_skeleton(path, space: str = "image", *, project: bool = False,
 
 
 # --------------------------------------------------------------------------------------------
+# PKU-MMD
+
+def kinect2_intrinsics(width: int | None = None, height: int | None = None) -> tuple[float, float, float, int, int]:
+    """The Kinect v2 colour camera as a pinhole ``(focal, cx, cy, width, height)`` for images of
+    ``width`` x ``height`` pixels (default its own 1920x1080): focal length and the principal point's
+    offset from the image centre scaled by ``width / 1920``, so the horizontal field of view stays the
+    camera's; ``height`` defaults to ``width * 9 / 16`` (a 4:3 size sees a little more above and below)."""
+    f0, cx0, cy0, w0, h0 = KINECT2_COLOUR
+    if width is None and height is None:
+        return KINECT2_COLOUR
+    if width is None:
+        raise ValueError("give width (or both width and height) for the projection's image size")
+    width = int(width)
+    height = int(round(width * h0 / w0)) if height is None else int(height)
+    if width < 16 or height < 16:
+        raise ValueError(f"projection image size {width}x{height} is too small (16 px per side at least)")
+    k = width / w0
+    return f0 * k, width / 2 + (cx0 - w0 / 2) * k, height / 2 + (cy0 - h0 / 2) * k, width, height
+
+
+def _pku_skeleton(text: str, name: str) -> np.ndarray:
+    """A PKU-MMD skeleton file -> ``(frames, 2 bodies, 25 joints, 3)`` float32 metres (zeros kept)."""
+    import warnings
+
+    rows = [i for i, line in enumerate(text.splitlines(), 1) if line.strip()]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy warns (and will raise) where a number does not parse
+        try:
+            vals = np.fromstring(text, dtype=np.float32, sep=" ")
+            ok = vals.size == 150 * len(rows)
+        except (ValueError, DeprecationWarning):
+            ok = False
+    if ok:
+        return vals.reshape(len(rows), 2, 25, 3)
+    for i, line in enumerate(text.splitlines(), 1):  # the slow path only finds the culprit
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) != 150:
+            raise DatasetError(f"{name}: line {i}: expected 150 numbers (2 bodies x 25 joints x (x y z)), "
+                               f"got {len(parts)}")
+        for p in parts:
+            try:
+                float(p)
+            except ValueError:
+                raise DatasetError(f"{name}: line {i}: not a number: {p!r}") from None
+    raise DatasetError(f"{name}: unreadable numbers")  # pragma: no cover - every bad line is caught above
+
+
+def _pku_labels(text: str, name: str) -> list[tuple[int, int, int, int]]:
+    """Lines ``action,start,end,confidence`` (1-based inclusive frames) -> (action, start, end
+    exclusive, line) with 0-based frames."""
+    out = []
+    for i, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        if len(parts) not in (3, 4):
+            raise DatasetError(f"{name}: line {i}: expected action,start,end,confidence, got {line.strip()!r}")
+        try:
+            action, first, last = (int(p) for p in parts[:3])
+        except ValueError:
+            raise DatasetError(f"{name}: line {i}: action, start and end must be integers, got {line.strip()!r}") from None
+        if action < 1 or first < 1 or last < first:
+            raise DatasetError(f"{name}: line {i}: expected action >= 1 and frames 1 <= start <= end, "
+                               f"got {line.strip()!r}")
+        out.append((action, first - 1, last, i))
+    return out
+
+
+def _pku_actions(text: str, name: str) -> dict[int, str]:
+    out = {}
+    for i, line in enumerate(text.splitlines(), 1):
+        parts = line.split(",", 1)
+        if len(parts) != 2 or not parts[0].strip().isdigit():
+            if i == 1 or not line.strip():
+                continue  # the header
+            raise DatasetError(f"{name}: line {i}: expected id,action name, got {line.strip()!r}")
+        out[int(parts[0])] = parts[1].strip().strip('"')
+    return out
+
+
+def _pku_members(path: Path, keep):
+    """Yield ``(kind, key, name, text)``: kind ``"actions"``, ``"skeleton"`` or ``"labels"``, key
+    ``(recording, view)`` (None for actions.csv), for a dataset folder or a tar archive read once, in
+    order. A file named NNNN-V.txt is a label file when its folder's name says "label", else a skeleton
+    file. ``keep(key)`` skips the takes it rejects before reading them."""
+    def classify(member: str):
+        base = os.path.basename(member)
+        if base.lower() == "actions.csv":
+            return "actions", None
+        m = PKU_TAKE.search(base)
+        if not m:
+            return None, None
+        kind = "labels" if "label" in os.path.basename(os.path.dirname(member)).lower() else "skeleton"
+        return kind, (int(m.group(1)), m.group(2).upper())
+
+    if path.is_dir():
+        for f in sorted(path.rglob("*")):
+            kind, key = classify(str(f.relative_to(path)))
+            if kind and f.is_file() and (key is None or keep(key)):
+                yield kind, key, str(f), f.read_text(encoding="utf-8", errors="replace")
+        return
+    try:
+        tf = tarfile.open(path, "r|*")  # a stream: the archive is decompressed once, front to back
+    except (tarfile.TarError, OSError) as e:
+        raise DatasetError(f"pku-mmd: {path}: not a readable tar archive ({e})") from None
+    with tf:
+        try:
+            for m in tf:
+                kind, key = classify(m.name)
+                if kind and m.isfile() and (key is None or keep(key)):
+                    yield kind, key, f"{path}:{m.name}", tf.extractfile(m).read().decode("utf-8", "replace")
+        except (tarfile.TarError, OSError, EOFError) as e:
+            raise DatasetError(f"pku-mmd: {path}: damaged archive ({e})") from None
+
+
+def _pku_motion(xyz: np.ndarray, present: np.ndarray) -> float:
+    """Mean joint displacement per frame (metres) of one body over a stretch of frames where it is present."""
+    ok = present[1:] & present[:-1]
+    if not ok.any():
+        return 0.0
+    d = np.linalg.norm(np.diff(xyz, axis=0), axis=-1).sum(axis=-1)
+    return float(d[ok].mean())
+
+
+def load_pku_mmd(path, *, space: str = "image", width: int | None = None, height: int | None = None,
+                 mirror: bool = False, targets: dict | None = None, recordings=None, views=None,
+                 report: dict | None = None) -> list[SkeletonSequence]:
+    """PKU-MMD takes (continuous Kinect v2 recordings, 30 fps) from the dataset's own folders or a tar archive.
+
+    Layout: skeleton files ``NNNN-V.txt`` (recording NNNN, view L/M/R; a line a frame: 2 bodies x 25
+    joints x (x, y, z) metres, NTU joint order; an absent body is all zeros) in one folder, label files
+    of the same names (``action,start,end,confidence``, 1-based inclusive frames) in a folder whose name
+    says "label", and optionally ``actions.csv`` (``id,name``; default :data:`PKU_ACTIONS`). A tar
+    archive of that layout (``.tar.xz``, ``.tar.gz``, ...) is streamed once, front to back.
+
+    * Both bodies become tracks, id 0 and 1 by their slot in the file, each from its first to its last
+      frame with any joint (frames between without it are missing); an all-zero joint is missing,
+      present joints score 1. ntu25 joints; ``space="image"`` (default): projected to Kinect v2 colour
+      pixels (1920x1080, or ``width`` x ``height`` with :func:`kinect2_intrinsics`; mirrored like NTU's
+      colour video, ``meta["mirrored"]``; ``mirror=True`` flips to a normal camera's view);
+      ``"camera"``: metres.
+    * Segments: 0-based [start, end); labels ``targets`` (default :data:`PKU_TARGETS`: actions 1, 6, 8,
+      13, 17 -> bowing, clapping, drinking, waving, jumping), every other action its own name. The
+      dataset does not say whose action a label is: a two-person action (:data:`PKU_INTERACTIONS`)
+      labels every body present in it (both act), any other action the present body that moves most
+      during it (the one doing it; the other, if any, stands by). A segment is clipped to its body's
+      frames; a label past the end of the recording is clipped to it (``report["clipped"]``).
+    * ``recordings`` (numbers) and ``views`` (``"L"``, ``"M"``, ``"R"``) load only those takes.
+    * ``meta``: ``dataset``, ``recording``, ``view``, ``name`` (``"0005-L"``), ``file``, ``frames``,
+      ``actions`` (PKU codes per segment) and ``subject``: PKU-MMD gives no subject ids, but
+      recordings 2k-1 and 2k show the same two people (their bone lengths match; e.g. 0005 and 0006),
+      so ``subject`` is that pair, ``(recording + 1) // 2``, and a grouped split keeps them together.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise _missing_path(path, "pku-mmd")
+    if space not in ("image", "camera"):
+        raise ValueError(f"pku-mmd space must be 'image' or 'camera', got {space!r}")
+    if space == "camera" and (width or height or mirror):
+        raise ValueError("pku-mmd: width/height/mirror apply to image space only")
+    intr = kinect2_intrinsics(width, height) if space == "image" else None
+    names = {int(k): str(v) for k, v in (PKU_TARGETS if targets is None else targets).items()}
+    want_rec = None if recordings is None else {int(r) for r in recordings}
+    want_view = None if views is None else {str(v).upper() for v in views}
+    if want_view is not None and want_view - {"L", "M", "R"}:
+        raise ValueError(f"pku-mmd views are L, M and R, got {', '.join(sorted(want_view))}")
+
+    def keep(key):
+        return (want_rec is None or key[0] in want_rec) and (want_view is None or key[1] in want_view)
+
+    actions = dict(PKU_ACTIONS)
+    skeletons: dict[tuple, tuple[str, np.ndarray]] = {}
+    labels: dict[tuple, tuple[str, list]] = {}
+    for kind, key, name, text in _pku_members(path, keep):
+        if kind == "actions":
+            actions.update(_pku_actions(text, name))
+        elif kind == "skeleton":
+            skeletons[key] = (name, _pku_skeleton(text, name))
+        else:
+            labels[key] = (name, _pku_labels(text, name))
+    if not skeletons:
+        what = "" if want_rec is None and want_view is None else " (of the recordings/views asked for)"
+        raise DatasetError(f"pku-mmd: no NNNN-V.txt skeleton files found in {path}{what}")
+    out, clipped = [], 0
+    unlabelled = sorted(f"{r:04d}-{v}" for r, v in skeletons if (r, v) not in labels)
+    for key in sorted(skeletons):
+        name, raw = skeletons[key]
+        n_frames = len(raw)
+        joint_ok = (raw != 0).any(axis=-1)               # (T, 2, 25)
+        present = joint_ok.any(axis=-1)                  # (T, 2)
+        tracks, spans = [], {}
+        for b in range(2):
+            seen = np.flatnonzero(present[:, b])
+            if not len(seen):
+                continue
+            first, last = int(seen[0]), int(seen[-1]) + 1
+            kp = np.empty((last - first, 25, 4), np.float32)
+            kp[..., :3] = raw[first:last, b]
+            kp[..., 3] = 1.0
+            bad = ~joint_ok[first:last, b]
+            kp[bad, :3] = np.nan
+            kp[bad, 3] = 0.0
+            if intr is not None:
+                kp = project_pinhole(kp, *intr[:3])
+            tracks.append(Track(b, first, kp))
+            spans[b] = (first, last)
+        segments, codes = [], []
+        label_name, rows = labels.get(key, (None, []))
+        taken: dict[int, list] = {}
+        for action, a, e, line in rows:
+            if a >= n_frames:
+                raise DatasetError(f"{label_name}: line {line}: starts at frame {a + 1}, after the recording's "
+                                   f"last frame ({n_frames})")
+            if e > n_frames:
+                e, clipped = n_frames, clipped + 1
+            inside = [b for b in spans if present[a:e, b].any()]
+            if action not in PKU_INTERACTIONS and len(inside) > 1:
+                inside = [max(inside, key=lambda b: _pku_motion(raw[a:e, b], present[a:e, b]))]
+            for b in inside:
+                s0, s1 = max(a, spans[b][0]), min(e, spans[b][1])
+                if s1 <= s0:
+                    continue
+                for o0, o1, oline in taken.get(b, []):
+                    if s0 < o1 and o0 < s1:
+                        raise DatasetError(f"{label_name}: line {line}: frames {a + 1}-{e} overlap the action "
+                                           f"of line {oline} on body {b}")
+                taken.setdefault(b, []).append((s0, s1, line))
+                segments.append(Segment(b, names.get(action, actions.get(action, f"action {action}")), s0, s1))
+                codes.append(action)
+        order = sorted(range(len(segments)), key=lambda i: (segments[i].track, segments[i].start))
+        rec, view = key
+        sp, w, h = ("image", intr[3], intr[4]) if intr is not None else ("camera", None, None)
+        seq = SkeletonSequence(
+            joint_set="ntu25", space=sp, fps=30.0, width=w, height=h, tracks=tracks,
+            segments=[segments[i] for i in order],
+            meta={"dataset": "pku-mmd", "recording": rec, "view": view, "name": f"{rec:04d}-{view}",
+                  "file": os.path.basename(name.rsplit(":", 1)[-1]), "frames": n_frames,
+                  "subject": (rec + 1) // 2, "actions": [codes[i] for i in order], "labelled": key in labels,
+                  **({"mirrored": True} if sp == "image" else {})})
+        if mirror:
+            _unmirror(seq)
+        out.append(seq.validate())
+    if report is not None:
+        report.update(loaded=len(out), frames=int(sum(q.meta["frames"] for q in out)),
+                      segments=int(sum(len(q.segments) for q in out)), clipped=clipped, unlabelled=unlabelled,
+                      labels_without_skeleton=sorted(f"{r:04d}-{v}" for r, v in labels if (r, v) not in skeletons))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
 # OpenPose JSON
 
 _BODY25_TO_OP18 = [0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18]
@@ -515,14 +790,18 @@ def load_skeleton_files(path) -> list[SkeletonSequence]:
 
 
 def _sniff(path: Path) -> str | None:
-    """Guess the dataset kind of a plain path: 'msr-action3d', 'ntu', 'openpose-json' or None."""
+    """Guess the dataset kind of a plain path: 'msr-action3d', 'ntu', 'pku-mmd', 'openpose-json' or None."""
     name = path.name.lower()
     if path.is_file():
         if name.endswith(".skeleton"):
             return "ntu"
         if _MSR_NAME.search(path.name) or (name.endswith((".tar.gz", ".tgz")) and "msr" in name):
             return "msr-action3d"
+        if ".tar" in name and "pku" in name:
+            return "pku-mmd"
         return None
+    if _is_pku_folder(path):
+        return "pku-mmd"
     if any(path.glob("*_keypoints.json")):
         return "openpose-json"
     if any(path.glob("*.skeleton")):
@@ -533,8 +812,16 @@ def _sniff(path: Path) -> str | None:
     return None
 
 
+def _is_pku_folder(path: Path) -> bool:
+    """A PKU-MMD folder: NNNN-V.txt files in a folder (itself or one or two levels down) beside a label folder."""
+    for sub in [path, *path.glob("*"), *path.glob("*/*")]:
+        if sub.is_dir() and "label" in sub.name.lower() and any(PKU_TAKE.search(p.name) for p in sub.glob("*.txt")):
+            return True
+    return False
+
+
 def load_data(spec, **options) -> list[SkeletonSequence]:
-    """Load one data spec: ``"msr-action3d:PATH"``, ``"ntu:PATH"``, ``"openpose-json:PATH"``, or a plain
+    """Load one data spec: ``"msr-action3d:PATH"``, ``"ntu:PATH"``, ``"pku-mmd:PATH"``, ``"openpose-json:PATH"``, or a plain
     path to a skeleton-sequence file or a folder of them (a plain path to MSR/NTU/OpenPose data is
     recognised too). ``options`` go to the loader (e.g. ``variant="real3d"``, ``project=True``,
     ``space="camera"``, ``mirror=True``, ``width=``/``height=``/``fps=`` for OpenPose).
@@ -558,6 +845,8 @@ def load_data(spec, **options) -> list[SkeletonSequence]:
         return load_msr_action3d(path, **options)
     if kind == "ntu":
         return load_ntu_skeleton(path, **options)
+    if kind == "pku-mmd":
+        return load_pku_mmd(path, **options)
     if kind == "openpose-json":
         return [load_openpose_json(path, **options)]
     if options:

@@ -83,20 +83,27 @@ def _resolve_import_path(settings: Settings, raw: str) -> Path:
 
 
 def _detect_format(p: Path) -> str:
+    from gesturelets.recognition.datasets import PKU_TAKE
+
     if p.is_file():
         n = p.name.lower()
+        if ".tar" in n and "pku" in n:
+            return "pku-mmd"
         if n.endswith((".tar.gz", ".tgz", ".tar")):
             return "msr-action3d"
         if n.endswith(".json"):
             return "skeleton-sequence"
-        raise HTTPException(422, f"{p.name}: give a folder of skeleton files (or an MSR Action3D .tar.gz)")
-    seen = {"msr-action3d": 0, "ntu": 0, "openpose-json": 0, "skeleton-sequence": 0}
+        raise HTTPException(422, f"{p.name}: give a folder of skeleton files (or an MSR Action3D .tar.gz, "
+                                 f"a PKU-MMD .tar.xz)")
+    seen = {"msr-action3d": 0, "ntu": 0, "pku-mmd": 0, "openpose-json": 0, "skeleton-sequence": 0}
     for i, f in enumerate(p.rglob("*")):
         if i > 20000:
             break
         n = f.name.lower()
         if n.endswith("_skeleton.txt"):
             seen["msr-action3d"] += 1
+        elif PKU_TAKE.search(f.name) and "label" in f.parent.name.lower():
+            seen["pku-mmd"] += 1
         elif n.endswith(".skeleton"):
             seen["ntu"] += 1
         elif n.endswith("_keypoints.json"):
@@ -106,7 +113,8 @@ def _detect_format(p: Path) -> str:
     best = max(seen, key=seen.get)
     if not seen[best]:
         raise HTTPException(422, f"{p}: no skeleton files found (skeleton-sequence .json, NTU .skeleton, "
-                                 f"MSR *_skeleton.txt or OpenPose *_keypoints.json)")
+                                 f"MSR *_skeleton.txt, PKU-MMD NNNN-V.txt beside a label folder or OpenPose "
+                                 f"*_keypoints.json)")
     return best
 
 

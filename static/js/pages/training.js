@@ -101,7 +101,7 @@ export async function mount(root) {
 
   // ---- import a server folder (skeleton files, MSR Action3D, NTU, OpenPose JSON) as clips + a dataset
   const impPath = h("input", { type: "text", name: "import_path", placeholder: "folder or .tar.gz on the server", style: { flex: 1, minWidth: "160px" } });
-  const impFormat = selectOf([["auto", "auto-detect"], ["skeleton-sequence", "skeleton-sequence"], ["msr-action3d", "MSR Action3D"], ["ntu", "NTU RGB+D"], ["openpose-json", "OpenPose JSON"]], "auto", { "aria-label": "import format" });
+  const impFormat = selectOf([["auto", "auto-detect"], ["skeleton-sequence", "skeleton-sequence"], ["msr-action3d", "MSR Action3D"], ["ntu", "NTU RGB+D"], ["pku-mmd", "PKU-MMD"], ["openpose-json", "OpenPose JSON"]], "auto", { "aria-label": "import format" });
   const impSplit = selectOf([["cross-subject", "cross-subject split"], ["random", "random split"]], "cross-subject", { "aria-label": "import split" });
   const impErr = errorSlot();
   const impJob = h("div", {});
