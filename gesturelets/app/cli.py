@@ -6,10 +6,10 @@ import argparse
 import logging
 import sys
 
-from gesturelets.app.commands import gestures, pose, service
+from gesturelets.app.commands import benchmarks, gestures, pose, service
 from gesturelets.app.errors import UserError
 
-COMMAND_GROUPS = (pose, gestures, service)
+COMMAND_GROUPS = (pose, gestures, benchmarks, service)
 
 
 def build_parser() -> argparse.ArgumentParser:
