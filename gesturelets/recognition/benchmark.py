@@ -42,7 +42,7 @@ from gesturelets.skeletons.joints import to_canonical
 from gesturelets.skeletons.sequence_file import Segment, SkeletonSequence, Track
 
 __all__ = ["GESTURES", "PKU_SPLITS", "MSR_SUBJECTS", "MSR_TARGETS", "MSR_IGNORED", "pku_split", "msr_streams",
-           "resample", "round_pixels", "kinect_image", "model_detector", "evaluate_events", "Condition", "benchmark_conditions",
+           "resample", "round_pixels", "kinect_image", "model_detector", "at_model_rate", "evaluate_events", "Condition", "benchmark_conditions",
            "run_benchmark", "headline"]
 
 GESTURES = ("bowing", "clapping", "drinking", "jumping", "waving")
@@ -183,6 +183,31 @@ def model_detector(model) -> Callable[[SkeletonSequence], list]:
         return out
 
     return detect
+
+
+def at_model_rate(detect: Callable[[SkeletonSequence], list], model_fps: float) -> Callable[[SkeletonSequence], list]:
+    """``detect`` fed every track re-timed to ``model_fps`` (:class:`~.frame_rate.FrameRateAdapter`),
+    its events mapped back to the source's frame numbers."""
+    from dataclasses import replace
+
+    from gesturelets.recognition.frame_rate import resample_track, to_source_frames
+
+    def run(seq: SkeletonSequence) -> list:
+        if abs(seq.fps - model_fps) < 1e-9:
+            return detect(seq)
+        out = []
+        for t in seq.tracks:
+            kp, adapter = resample_track(t.keypoints, t.start, seq.fps, model_fps)
+            if not len(kp):
+                continue
+            one = SkeletonSequence(joint_set=seq.joint_set, space=seq.space, fps=float(model_fps), width=seq.width,
+                                   height=seq.height, tracks=[Track(t.id, 0, kp)], meta=seq.meta)
+            for e in detect(one):
+                a, b, em = to_source_frames(adapter, e.start, e.end, e.emitted)
+                out.append(replace(e, start=a, end=b, emitted=em))
+        return out
+
+    return run
 
 
 def evaluate_events(detect: Callable[[SkeletonSequence], list], sequences: Iterable[SkeletonSequence],

@@ -112,6 +112,14 @@ def _bench_gestures(args) -> int:
     conditions = B.benchmark_conditions(**loaders, split=args.split, fps_steps=fps, main_fps=args.main_fps)
     t0 = time.perf_counter()
     detect = B.model_detector(model)
+    model_fps = None
+    if args.at_model_rate:
+        rates = (model.training or {}).get("fps") or []
+        if len(rates) != 1:
+            raise UserError(f"--at-model-rate: the model does not say the one frame rate it was trained at "
+                            f"(training.fps: {rates!r})")
+        model_fps = float(rates[0])
+        detect = B.at_model_rate(detect, model_fps)
 
     def say(what):
         print(f"bench-gestures: {what} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -126,6 +134,7 @@ def _bench_gestures(args) -> int:
                 print(f"  {name:13s} {axis:4s} {value:8s} recall {rec:12s} latency {lat:9s} false/min {fpm:6s} "
                       f"({c['negative_minutes']:.1f} min)", file=sys.stderr)
     doc = {"model": str(args.model or "default"), "model_name": model.name, "split": args.split,
+           "at_model_rate": model_fps,
            "main_fps": args.main_fps, "headline": B.headline(results, args.main_fps), "results": results,
            "seconds": round(time.perf_counter() - t0, 1)}
     if args.out:
@@ -154,6 +163,9 @@ def register(sub) -> None:
     p.add_argument("--fps", default="30,15,10,5", help="frame rates of the fps sweep")
     p.add_argument("--main-fps", type=float, default=15.0, dest="main_fps",
                    help="the frame rate of the size cells and the headline (default 15)")
+    p.add_argument("--at-model-rate", action="store_true", dest="at_model_rate",
+                   help="re-time every track to the frame rate the model was trained at before detection "
+                        "(recognition.frame_rate; what the live detector should do)")
     p.add_argument("--out", default=None, help="also write the JSON result to this file")
     p.set_defaults(func=_bench_gestures)
 
