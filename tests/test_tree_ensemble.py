@@ -44,5 +44,7 @@ def test_bad_arrays_are_refused():
     loop = dict(a, right=np.where(a["is_leaf"], a["right"], 0))
     with pytest.raises(ValueError, match="does not come after its parent"):
         TreeEnsemble.from_arrays(loop)
-    with pytest.raises(ValueError, match=r"expected \(n, >= "):
+    with pytest.raises(ValueError, match=r"expected \(n, 6\) features"):
         ens.predict_proba(np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="a split on a feature outside the 2 inputs"):
+        TreeEnsemble.from_arrays(dict(a, n_features=np.array(2)))

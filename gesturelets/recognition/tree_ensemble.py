@@ -18,7 +18,7 @@ from numba import njit
 __all__ = ["TreeEnsemble", "ARRAY_NAMES"]
 
 ARRAY_NAMES = ("feature", "threshold", "left", "right", "missing_left", "is_leaf", "value", "roots", "tree_class",
-               "baseline", "classes")
+               "baseline", "classes", "n_features")
 
 
 @njit(cache=True)
@@ -47,7 +47,7 @@ class TreeEnsemble:
     ``decision_function(X)`` (raw column sums) and ``predict_proba(X)``."""
 
     def __init__(self, feature, threshold, left, right, missing_left, is_leaf, value, roots, tree_class, baseline,
-                 classes):
+                 classes, n_features):
         self.feature = np.ascontiguousarray(feature, dtype=np.int64)
         self.threshold = np.ascontiguousarray(threshold, dtype=np.float64)
         self.left = np.ascontiguousarray(left, dtype=np.int64)
@@ -59,6 +59,9 @@ class TreeEnsemble:
         self.tree_class = np.ascontiguousarray(tree_class, dtype=np.int64)
         self.baseline = np.ascontiguousarray(baseline, dtype=np.float64).ravel()
         self.classes = np.asarray(classes)
+        if self.classes.dtype == object:  # an object array would need pickle in arrays.npz
+            self.classes = self.classes.astype(str)
+        self.n_features = int(np.asarray(n_features).reshape(-1)[0])
         self._check()
 
     def _check(self):
@@ -80,17 +83,12 @@ class TreeEnsemble:
             raise ValueError(f"tree ensemble: tree_class outside the {cols} output columns")
         if len(self.classes) != (2 if cols == 1 else cols):
             raise ValueError(f"tree ensemble: {len(self.classes)} classes for {cols} output columns")
-        if (self.feature[inner] < 0).any():
-            raise ValueError("tree ensemble: a split on a negative feature index")
+        if (self.feature[inner] < 0).any() or (self.feature[inner] >= self.n_features).any():
+            raise ValueError(f"tree ensemble: a split on a feature outside the {self.n_features} inputs")
         # every path must end: children come after their parent (scikit-learn's node order)
         if (inner.any() and ((self.left[inner] <= np.flatnonzero(inner)).any()
                              or (self.right[inner] <= np.flatnonzero(inner)).any())):
             raise ValueError("tree ensemble: a child does not come after its parent")
-
-    @property
-    def n_features_needed(self) -> int:
-        inner = ~self.is_leaf
-        return int(self.feature[inner].max()) + 1 if inner.any() else 0
 
     @classmethod
     def from_sklearn(cls, clf) -> "TreeEnsemble":
@@ -114,7 +112,7 @@ class TreeEnsemble:
                 offset += len(nodes)
         return cls(np.concatenate(feats), np.concatenate(thr), np.concatenate(lft), np.concatenate(rgt),
                    np.concatenate(miss), np.concatenate(leaf), np.concatenate(val), np.array(roots),
-                   np.array(tcls), np.asarray(clf._baseline_prediction).ravel(), clf.classes_)
+                   np.array(tcls), np.asarray(clf._baseline_prediction).ravel(), clf.classes_, clf.n_features_in_)
 
     def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
         return {prefix + n: np.asarray(getattr(self, n)) for n in ARRAY_NAMES}
@@ -128,8 +126,8 @@ class TreeEnsemble:
 
     def decision_function(self, X) -> np.ndarray:
         X = np.ascontiguousarray(X, dtype=np.float64)
-        if X.ndim != 2 or X.shape[1] < self.n_features_needed:
-            raise ValueError(f"expected (n, >= {self.n_features_needed}) features, got {X.shape}")
+        if X.ndim != 2 or X.shape[1] != self.n_features:
+            raise ValueError(f"expected (n, {self.n_features}) features, got {X.shape}")
         return _raw(X, self.feature, self.threshold, self.left, self.right, self.missing_left, self.is_leaf,
                     self.value, self.roots, self.tree_class, self.baseline)
 
