@@ -1,23 +1,23 @@
 """FastAPI dependencies: settings, storage, jobs, the active model, the streaming service, and
-bearer-token auth. Routers take them as annotated parameters (``storage: StorageDep``) and guard
-mutating endpoints with ``dependencies=[Auth]``."""
+bearer-token auth. Routers take them as annotated parameters (``storage: StorageDep``); every router
+but health's carries ``dependencies=[Auth]`` (reads need the token too)."""
 from __future__ import annotations
 
-import secrets
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, WebSocket
+from fastapi import Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
 from gesturelets.app.active_model import ActiveModel
 from gesturelets.app.jobs import JobHub, JobManager
-from gesturelets.app.settings import Settings, is_loopback
+from gesturelets.app.security import AUTHORISED, TokenGate
+from gesturelets.app.settings import Settings
 from gesturelets.app.storage import Storage
 from gesturelets.app.streaming.service import StreamService, get_stream_service
 
-bearer = HTTPBearer(auto_error=False, description="GESTURE_API_TOKEN; required on every mutating endpoint "
-                                                  "when the server has a token")
+bearer = HTTPBearer(auto_error=False, description="GESTURE_API_TOKEN; required on every /api/ endpoint when "
+                                                  "the server has a token")
 
 
 def get_settings(conn: HTTPConnection) -> Settings:
@@ -58,45 +58,18 @@ ActiveModelDep = Annotated[ActiveModel, Depends(get_active_model)]
 StreamServiceDep = Annotated[StreamService, Depends(get_streaming)]
 
 
-def token_matches(settings: Settings, presented: str | None) -> bool:
-    if settings.api_token is None:
-        return True
-    return presented is not None and secrets.compare_digest(presented.encode(), settings.api_token.encode())
-
-
-def _reached_off_loopback(scope: dict) -> bool:
-    """True when the request came in on a non-loopback address (e.g. the app was started by some other
-    launcher on 0.0.0.0 without a token): then the token-less mode must not apply."""
-    server = scope.get("server")
-    return bool(server) and not is_loopback(str(server[0]))
-
-
 def require_token(request: Request, creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
-    settings: Settings = request.app.state.settings
-    if settings.api_token is None:
-        if _reached_off_loopback(request.scope):
-            raise HTTPException(403, "this server has no GESTURE_API_TOKEN, so it only accepts changes on a "
-                                     "loopback address; set GESTURE_API_TOKEN and restart it")
-        return
-    if creds is None:
-        raise HTTPException(401, "missing bearer token: send the header 'Authorization: Bearer <token>' with the "
-                                 "server's GESTURE_API_TOKEN", headers={"WWW-Authenticate": "Bearer"})
-    if not token_matches(settings, creds.credentials):
-        raise HTTPException(401, "wrong bearer token: use the server's GESTURE_API_TOKEN",
+    """The token itself is checked by the :class:`~gesturelets.app.security.Guard` middleware, before the
+    body is read; this dependency puts the bearer scheme into the OpenAPI document and refuses a request
+    that did not pass the Guard (an app assembled without it)."""
+    if request.scope.get(AUTHORISED) is None:
+        raise HTTPException(401, "this request was not authorised: the service's Guard middleware is missing",
                             headers={"WWW-Authenticate": "Bearer"})
 
 
-def websocket_authorised(websocket: WebSocket) -> bool:
-    """WebSockets carry the token as ``?token=`` (browsers cannot set headers) or a bearer header."""
-    settings: Settings = websocket.app.state.settings
-    if settings.api_token is None:
-        return not _reached_off_loopback(websocket.scope)
-    token = websocket.query_params.get("token")
-    if token is None:
-        auth = websocket.headers.get("authorization", "")
-        if auth.lower().startswith("bearer "):
-            token = auth[7:].strip()
-    return token_matches(settings, token)
+def get_token_gate(conn: HTTPConnection) -> TokenGate:
+    return conn.app.state.token_gate
 
 
+TokenGateDep = Annotated[TokenGate, Depends(get_token_gate)]
 Auth = Depends(require_token)

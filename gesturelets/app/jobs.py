@@ -24,7 +24,8 @@ log = logging.getLogger("gesturelets.jobs")
 #: Worker processes come from a clean "forkserver" (never a fork of the threaded server) that has
 #: imported the heavy libraries once, so a job starts in milliseconds instead of re-importing numpy,
 #: OpenCV and onnxruntime; each job still gets its own process. "spawn" where there is no forkserver.
-PRELOAD = ["gesturelets.app.worker", "numpy", "gesturelets.skeletons.sequence_file", "gesturelets.recognition.datasets",
+PRELOAD = ["gesturelets.app.worker", "gesturelets.app.streaming.reader", "numpy", "gesturelets.skeletons.sequence_file",
+           "gesturelets.recognition.datasets",
            "gesturelets.recognition.training", "gesturelets.recognition.model_io", "gesturelets.inference.pipeline",
            "gesturelets.inference.models", "gesturelets.inference.sources"]
 
@@ -39,6 +40,57 @@ def _context(method: str | None = None):
 
 _CTX = _context()
 _DB_WRITE_INTERVAL_S = 0.25
+SHUTDOWN = "interrupted: the server was shut down (SIGTERM or Ctrl-C) while it ran; start it again"
+
+
+def worker_context():
+    """The multiprocessing context every worker process comes from (also the sources' readers)."""
+    return _CTX
+
+
+class WorkerFailed(Exception):
+    """A one-off worker task (:func:`run_in_worker`) failed; the message says why."""
+
+
+def run_in_worker(task: str, payload: dict, timeout_s: float, memory_bytes: int | None = None) -> dict:
+    """Run one task of ``app/worker.py`` in its own worker process and wait for its result (blocking:
+    call it from a thread). The process may take ``memory_bytes`` more memory than it starts with and
+    is killed after ``timeout_s``. Raises :class:`WorkerFailed`."""
+    from gesturelets.app import worker
+
+    parent, child = _CTX.Pipe(duplex=False)
+    cancel = _CTX.Event()  # held until the end: the child unpickles it after start() dropped the args
+    proc = _CTX.Process(target=worker.run, args=(task, payload, child, cancel, memory_bytes),
+                        name=f"gesturelets-{task}", daemon=True)
+    proc.start()
+    child.close()
+    deadline = time.monotonic() + timeout_s
+    outcome = None
+    try:
+        while outcome is None and time.monotonic() < deadline:
+            if parent.poll(min(0.5, max(0.0, deadline - time.monotonic()))):
+                try:
+                    msg = parent.recv()
+                except (EOFError, OSError):
+                    break
+                if msg[0] != "progress":
+                    outcome = msg
+            elif not proc.is_alive() and not parent.poll(0):
+                break
+    finally:
+        parent.close()
+        proc.join(0 if outcome is None else 5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5)
+        del cancel
+    if outcome is None:
+        if proc.exitcode is None or time.monotonic() >= deadline:
+            raise WorkerFailed(f"it took longer than {timeout_s:g} s")
+        raise WorkerFailed(f"the worker process crashed ({_describe_exit(proc.exitcode)})")
+    if outcome[0] == "done":
+        return outcome[1]
+    raise WorkerFailed(str(outcome[1]))
 
 
 class JobHub:
@@ -270,6 +322,8 @@ class JobManager:
             code = proc.exitcode
             if run.cancel_requested:
                 outcome = ("cancelled", "cancelled by the user")
+            elif self._stopping:
+                outcome = ("error", SHUTDOWN)
             else:
                 how = _describe_exit(code)
                 outcome = ("error", f"the {spec.task} worker process crashed ({how}){' while ' + spec.what if spec.what else ''}; "
@@ -285,6 +339,8 @@ class JobManager:
                 self._finish(run, "failed", f"could not store the job's result: {type(e).__name__}: {e}")
                 return
             self._finish(run, "succeeded", None, result=final if final is not None else {}, message="done")
+        elif kind == "cancelled" and self._stopping and not run.cancel_requested:
+            self._finish(run, "failed", SHUTDOWN, message="interrupted")  # the worker obeyed the shutdown
         elif kind == "cancelled":
             self._finish(run, "cancelled", "cancelled by the user", message="cancelled")
         else:

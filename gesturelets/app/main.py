@@ -1,6 +1,8 @@
 """The FastAPI application: ``create_app(settings=None)``.
 
-Startup (lifespan): open storage (SQLite WAL under ``GESTURE_DATA_DIR``), mark jobs interrupted by a
+Every request passes the :class:`~gesturelets.app.security.Guard` first (Host, Origin, the token, the
+JSON body limit; see ``app/security.py``). Startup (lifespan): lock the data folder (a second server
+on it refuses to start), open storage (SQLite WAL under ``GESTURE_DATA_DIR``), mark jobs interrupted by a
 restart failed, start the job runners, install the shipped default gesture model on first run and
 load the active model into ``app.state.active_model`` (streams read it per frame) and compile the online
 detector's kernels for it in a background thread (a first stream would otherwise wait for the
@@ -31,8 +33,9 @@ from gesturelets.app.routers import ROUTERS
 from gesturelets.app.active_model import ActiveModel
 from gesturelets.app.errors import UserError
 from gesturelets.app.jobs import JobHub, JobManager
+from gesturelets.app.security import Guard, TokenGate, install_log_redaction
 from gesturelets.app.settings import Settings
-from gesturelets.app.storage import NotFound, Storage, new_id
+from gesturelets.app.storage import DataDirLock, NotFound, Storage, new_id
 from gesturelets.app.streaming.service import shutdown_streaming
 
 log = logging.getLogger("gesturelets.app")
@@ -41,13 +44,25 @@ STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
 API_DESCRIPTION = (
     "Camera frames in; people's skeletons, track ids and gesture events out. Upload and label clips, train and "
     "evaluate gesture models, switch the live model.\n\n"
-    "Auth: mutating endpoints need `Authorization: Bearer TOKEN` when the server has GESTURE_API_TOKEN; "
-    "WebSockets take `?token=TOKEN`. Errors: every error is JSON `{\"detail\": \"...\"}` saying what to do.\n\n"
+    "Auth: when the server has GESTURE_API_TOKEN, every `/api/` endpoint (reads too: the service holds videos "
+    "of people) and `/metrics` (unless GESTURE_METRICS_PUBLIC) need `Authorization: Bearer TOKEN`; `/healthz`, "
+    "this document and the dashboard's files are open. A missing or wrong token is 401, checked before the body "
+    "is read; after GESTURE_AUTH_FREE_FAILURES wrong tokens (default 5) an address gets 429 with Retry-After "
+    "(1 s, doubling up to 60 s) until it sends the right one. A `<video>` element plays a clip through "
+    "GET /api/clips/{id}/video-link: a signed link to the video that expires (GESTURE_MEDIA_LINK_TTL_S); never "
+    "put the token itself in a URL. WebSockets take the token as a bearer header or as their first message "
+    "`{\"type\": \"auth\", \"token\": TOKEN}` (`?token=` still works and is blanked in the logs). Without a "
+    "token the server answers on loopback only. Every request must name an allowed Host (GESTURE_ALLOWED_HOSTS; "
+    "for a loopback bind the loopback names) and, when it carries Origin (browsers), come from this server's "
+    "own origin or GESTURE_CORS_ORIGINS, else 403.\n\n"
+    "Limits: a JSON body at most GESTURE_MAX_JSON_BYTES (default 1 MiB; 413), an upload at most "
+    "GESTURE_MAX_UPLOAD_BYTES (512 MiB; 413), a request's headers within GESTURE_HEADER_TIMEOUT_S (10 s; 408). "
+    "Errors: every error is JSON `{\"detail\": \"...\"}` saying what to do.\n\n"
     "Jobs (clip extraction, dataset import, training, evaluation) run in worker processes; follow them with "
     "GET /api/jobs/{id} or the WebSocket `/ws/jobs`, which sends `{\"type\": \"jobs\", \"jobs\": [Job, ...]}` "
     "(the queued and running ones) on connect, then `{\"type\": \"job\", \"job\": Job}` on every change "
     "(state, progress, message); a wrong or missing token closes it with code 4401. The streaming WebSockets "
-    "(/ws/stream, /ws/sources/{id}) are documented in openapi/websocket.md.\n\n"
+    "(/ws/stream, /ws/sources/{id}) and their limits are documented in openapi/websocket.md.\n\n"
     "This document is generated from the app: `gesturelets openapi --out openapi/openapi.json`.")
 
 
@@ -121,6 +136,8 @@ def warm_up_detector(holder: ActiveModel) -> threading.Thread | None:
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     settings: Settings = app.state.settings
+    install_log_redaction()  # after the server configured its logging
+    lock = DataDirLock(settings.data_dir).acquire()  # before recovery touches another server's jobs
     storage = Storage(settings.data_dir)
     recovered = storage.startup_recovery()
     if recovered["jobs_failed"]:
@@ -142,6 +159,7 @@ async def lifespan(app: FastAPI):
             log.exception("stopping the streaming service failed")
         jobs.shutdown()
         storage.close()
+        lock.release()
         app.state.storage = app.state.jobs = None
 
 
@@ -167,6 +185,8 @@ def _install_error_handlers(app: FastAPI) -> None:
             detail = f"no such endpoint or file: {request.url.path}"
         elif exc.status_code == 405 and detail == "Method Not Allowed":
             detail = f"{request.method} is not allowed on {request.url.path}"
+        elif exc.status_code == 400 and isinstance(exc.__cause__, RecursionError):
+            detail = "the JSON body is nested too deeply to be a request of this API"
         return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None))
 
     @app.exception_handler(RequestValidationError)
@@ -233,6 +253,12 @@ def _custom_openapi(app: FastAPI):
                 for v in node:
                     fix(v)
         fix(doc["paths"])
+        for operations in doc["paths"].values():
+            for op in operations.values():
+                if "application/json" in op.get("requestBody", {}).get("content", {}):
+                    op.setdefault("responses", {}).setdefault("413", {
+                        "description": "JSON body larger than GESTURE_MAX_JSON_BYTES",
+                        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
         app.openapi_schema = doc
         return doc
     return build
@@ -242,10 +268,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     app = FastAPI(title="gesturelets", version=_version(), description=API_DESCRIPTION, lifespan=lifespan)
     app.state.settings = settings
+    app.state.token_gate = gate = TokenGate(settings)
     app.state.active_model = ActiveModel()
     app.state.storage = app.state.jobs = None
     app.state.streaming_enabled = False
     _install_error_handlers(app)
+    # the last added runs first: count every request, answer CORS (refusals included), then the Guard
+    app.add_middleware(Guard, settings=settings, gate=gate)
     app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins), allow_credentials=False,
                        allow_methods=["GET", "POST", "PUT", "DELETE", "OPTIONS"],
                        allow_headers=["Authorization", "Content-Type", "Range"],

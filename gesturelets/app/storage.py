@@ -6,6 +6,8 @@ Layout::
     data_dir/clips/<id>/             upload.<ext> (the file as uploaded), skeletons.json
     data_dir/models/<id>/            a saved GestureModel (recognition.model_io: npz + JSON)
     data_dir/tmp/                    uploads and jobs in progress; emptied at every start
+    data_dir/media/                  videos that file sources may read (GESTURE_SOURCE_ROOTS adds folders)
+    data_dir/server.lock             held by the running server (:class:`DataDirLock`)
 
 Files are written under ``tmp/`` (or as ``.name.tmp``) and renamed into place, so nothing
 half-written is ever visible; a restart empties ``tmp/`` and marks interrupted jobs failed.
@@ -29,6 +31,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator
+
+from gesturelets.app.errors import UserError
 
 SCHEMA_VERSION = 1
 ACTIVE_JOB_STATES = ("queued", "running")
@@ -243,7 +247,8 @@ class Storage:
         self.models_dir = self.data_dir / "models"
         self.tmp_dir = self.data_dir / "tmp"
         self.import_dir = self.data_dir / "import"
-        for d in (self.data_dir, self.clips_dir, self.models_dir, self.tmp_dir, self.import_dir):
+        self.media_dir = self.data_dir / "media"
+        for d in (self.data_dir, self.clips_dir, self.models_dir, self.tmp_dir, self.import_dir, self.media_dir):
             d.mkdir(parents=True, exist_ok=True)
         self.db_path = self.data_dir / "gesturelets.sqlite3"
         self._lock = threading.RLock()
@@ -626,3 +631,41 @@ def _remove_tree(path: Path, tmp_dir: Path) -> None:
     except OSError:
         trash = path
     shutil.rmtree(trash, ignore_errors=True)
+
+
+class DataDirInUse(UserError):
+    """Another server holds the data folder."""
+
+
+class DataDirLock:
+    """An exclusive lock on ``data_dir/server.lock`` for as long as a server uses the folder: a second
+    server on the same folder would mark the first one's running jobs failed and empty its tmp/. The
+    kernel drops the lock when the process dies (a kill -9 included), so a restart never finds it stale."""
+
+    FILE = "server.lock"
+
+    def __init__(self, data_dir: str | os.PathLike):
+        self.path = Path(data_dir).expanduser().resolve() / self.FILE
+        self._fd: int | None = None
+
+    def acquire(self) -> "DataDirLock":
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+            os.close(fd)
+            raise DataDirInUse(f"another gesturelets server (pid {holder}) is using the data folder "
+                               f"{self.path.parent}; stop it first, or give this one its own GESTURE_DATA_DIR") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor drops the lock
+            self._fd = None

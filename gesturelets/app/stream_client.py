@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
+from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
@@ -216,14 +216,6 @@ class ClientStats:
     failure: str | None = None
 
 
-def with_token(url: str, token: str | None) -> str:
-    if not token:
-        return url
-    parts = urlsplit(url)
-    query = [(k, v) for k, v in parse_qsl(parts.query) if k != "token"] + [("token", token)]
-    return urlunsplit(parts._replace(query=urlencode(query)))
-
-
 def metrics_url(ws_url: str) -> str:
     parts = urlsplit(ws_url)
     scheme = {"ws": "http", "wss": "https"}.get(parts.scheme, parts.scheme)
@@ -270,8 +262,9 @@ async def run_client(index: int, url: str, feed: Feed, args: Any, stats: ClientS
         hello["gestures"] = [g.strip() for g in args.gestures.split(",") if g.strip()]
 
     try:
+        headers = {"Authorization": f"Bearer {args.token}"} if args.token else None  # never in the URL
         async with connect(url, max_size=None, compression=None, open_timeout=args.timeout,
-                           ping_interval=None, close_timeout=2) as ws:
+                           ping_interval=None, close_timeout=2, additional_headers=headers) as ws:
             await ws.send(json.dumps(hello))
             ready = json.loads(await asyncio.wait_for(ws.recv(), args.timeout))
             if ready.get("type") != "ready":
@@ -437,7 +430,7 @@ def main(args: Any) -> int:
                         f"not {args.url!r}")
     size = _parse_size(args.size)
     feed = open_feed(args.source, size, args.quality, args.frames)
-    url = with_token(args.url, args.token)
+    url = args.url
     try:
         rss_before = server_rss_bytes(args.url, args.token)
         probes: dict = {}
@@ -470,7 +463,7 @@ def register_parser(sub: Any) -> None:
                     "second per client), frames_sent, frames_dropped (as the server reported), server_rss_mb.")
     p.add_argument("source", metavar="VIDEO_OR_CAMERA")
     p.add_argument("--url", default="ws://127.0.0.1:8000/ws/stream", help="the server's /ws/stream URL")
-    p.add_argument("--token", default=None, help="the server's GESTURE_API_TOKEN (sent as ?token=)")
+    p.add_argument("--token", default=None, help="the server's GESTURE_API_TOKEN (sent as a bearer header)")
     p.add_argument("--fps", type=float, default=15.0, help="frames per second per client (default 15)")
     p.add_argument("--clients", type=int, default=1, help="concurrent clients (default 1)")
     p.add_argument("--frames", type=int, default=None, help="frames per client (default: the whole video once)")

@@ -1,5 +1,5 @@
 """Code that runs inside the job worker processes (multiprocessing "spawn"): clip extraction,
-folder import, training, evaluation. Nothing here imports FastAPI; heavy libraries are imported
+folder import, training, evaluation, and the check of an uploaded model archive (under a memory limit). Nothing here imports FastAPI; heavy libraries are imported
 inside the tasks. A task talks to the server only through its pipe:
 
     ("progress", fraction 0..1, message)     any number of times
@@ -15,11 +15,13 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import shutil
 import sys
 import time
 import traceback
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any, Callable
 
@@ -114,10 +116,16 @@ def _safe_extract_zip(path: Path, dest: Path) -> None:
             raise TaskError("zip unpacks to more than 2 GiB; split it")
         root = dest.resolve()
         for m in members:
-            target = (dest / m.filename).resolve()
+            try:
+                target = (dest / m.filename).resolve()
+            except (ValueError, OSError):  # a NUL or an impossible name
+                raise TaskError(f"zip entry {m.filename!r} is not a usable file name") from None
             if not str(target).startswith(str(root) + os.sep) and target != root:
                 raise TaskError(f"zip entry {m.filename!r} points outside the archive; refusing it")
-        zf.extractall(dest)
+        try:
+            zf.extractall(dest)
+        except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError) as e:
+            raise TaskError(f"the zip is damaged ({e}); zip the folder again") from None
 
 
 def _keypoint_folder(root: Path) -> Path:
@@ -296,7 +304,21 @@ def task_evaluate(p: dict, rep: Reporter) -> dict:
     return result
 
 
-TASKS = {"extract": task_extract, "import": task_import, "train": task_train, "evaluate": task_evaluate}
+def task_import_model(p: dict, rep: Reporter) -> dict:
+    """Validate an uploaded model archive and unpack it into ``dest_dir`` (the server moves it into
+    models/ after): the declared array sizes are checked against model.json before any array is read,
+    and this process runs under the import's memory limit."""
+    from gesturelets.recognition.model_io import MAX_ARCHIVE_BYTES, import_model_archive
+
+    archive = Path(p["archive_path"])
+    if archive.stat().st_size > MAX_ARCHIVE_BYTES:
+        raise TaskError(f"larger than {MAX_ARCHIVE_BYTES} bytes")
+    model = import_model_archive(archive.read_bytes(), p["dest_dir"])
+    return {"info": model_info(model)}
+
+
+TASKS = {"extract": task_extract, "import": task_import, "train": task_train, "evaluate": task_evaluate,
+         "import_model": task_import_model}
 
 
 def _user_message(e: BaseException) -> str | None:
@@ -308,22 +330,53 @@ def _user_message(e: BaseException) -> str | None:
     kinds = (UserError, SkeletonFormatError, TaskError, FileNotFoundError, SourceError, ModelFormatError)
     if isinstance(e, kinds) or type(e) is ValueError:
         return str(e) or type(e).__name__
+    if isinstance(e, RecursionError):
+        return "the file is nested too deeply to be one this service reads"
+    if isinstance(e, MemoryError):
+        return "it needs more memory than this worker may take"
+    if isinstance(e, (zipfile.BadZipFile, zlib.error)):
+        return f"a damaged zip archive ({e})"
     return None
 
 
 def _hide_server_paths(msg: str, payload: dict) -> str:
-    """Users see file names, not the server's folders."""
+    """Users see file names, not the server's folders: a path under one of the payload's folders becomes
+    its last part, the folder itself 'the job folder', an input file its name."""
     items = sorted(((k, v) for k, v in payload.items() if isinstance(v, str) and k.endswith(("_path", "_dir"))
                     and "/" in v), key=lambda kv: len(kv[1]), reverse=True)
     for k, v in items:
-        msg = msg.replace(v, Path(v).name if k.endswith("_path") else "the job folder")
+        if k.endswith("_path"):
+            msg = msg.replace(v, Path(v).name)
+        else:
+            msg = re.sub(re.escape(v.rstrip("/")) + r"(/[^\s:'\"]*)?",
+                         lambda m: m.group(1).rstrip("/").rsplit("/", 1)[-1] if m.group(1) else "the job folder",
+                         msg)
     return msg
 
 
-def run(task: str, payload: dict, conn, cancel_event) -> None:
-    """Entry point of a worker process."""
+def _limit_memory(extra_bytes: int) -> None:
+    """Let this process grow by ``extra_bytes`` of address space beyond what it maps now (the preloaded
+    libraries): an allocation past it raises MemoryError here instead of swapping the robot."""
+    import resource
+
+    try:
+        with open("/proc/self/statm") as f:
+            mapped = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except OSError:
+        mapped = 0
+    soft = mapped + int(extra_bytes)
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    if hard != resource.RLIM_INFINITY:
+        soft = min(soft, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+def run(task: str, payload: dict, conn, cancel_event, memory_bytes: int | None = None) -> None:
+    """Entry point of a worker process (``memory_bytes``: how much more memory it may take)."""
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s worker %(name)s: %(message)s")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if memory_bytes:
+        _limit_memory(memory_bytes)
     rep = Reporter(conn, cancel_event)
     try:
         result = TASKS[task](payload, rep)

@@ -11,8 +11,10 @@ from pathlib import Path
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from gesturelets.app.http_timeouts import header_timeout_protocol
     from gesturelets.app.main import create_app
     from gesturelets.app.settings import Settings
+    from gesturelets.app.storage import DataDirLock
 
     overrides = {}
     if args.host is not None:
@@ -23,9 +25,11 @@ def _serve(args: argparse.Namespace) -> int:
         overrides["data_dir"] = args.data_dir
     settings = Settings(**overrides)
     settings.check_binding()  # raises UserError: a non-loopback host needs GESTURE_API_TOKEN
+    DataDirLock(settings.data_dir).acquire().release()  # one line now, not a traceback from the lifespan
     app = create_app(settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                ws_max_size=settings.ws_max_message_bytes, timeout_graceful_shutdown=5)
+                ws_max_size=settings.ws_max_message_bytes, timeout_graceful_shutdown=5,
+                http=header_timeout_protocol(settings.header_timeout_s))
     return 0
 
 
