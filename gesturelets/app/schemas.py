@@ -17,6 +17,22 @@ JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 ClipState = Literal["pending", "extracting", "ready", "failed"]
 Split = Literal["train", "test"]
 Label = Field(min_length=1, max_length=100, pattern=r"\S")
+#: a random seed: numpy takes 0 .. 2**32 - 1
+SEED_MAX = 2 ** 32 - 1
+
+
+def _stripped(v: str | None) -> str | None:
+    if isinstance(v, str):
+        v = v.strip()
+        if not v:
+            raise ValueError("must not be blank")
+    return v
+
+
+def _name(default: Any = ..., what: str = "name") -> Any:
+    """A display name: 1-200 characters, not all spaces (stored without the spaces around it)."""
+    return Field(default, min_length=1, max_length=200, description=f"{what} (not blank; spaces around it are "
+                                                                       f"dropped)")
 
 
 def ts(v: float | None) -> datetime | None:
@@ -100,6 +116,11 @@ class Clip(BaseModel):
                    job_id=clip.job_id, created_at=ts(clip.created_at))
 
 
+class MediaLink(BaseModel):
+    url: str = Field(description="path with ?exp=&sig=: plays without the token until expires_at")
+    expires_at: datetime
+
+
 class ClipUpload(BaseModel):
     clip: Clip
     job: Job
@@ -131,14 +152,18 @@ class DatasetClip(BaseModel):
 
 class DatasetIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: str = Field(min_length=1, max_length=200)
+    name: str = _name(what="the dataset's name")
     clips: list[DatasetClip] = Field(default_factory=list, max_length=100_000)
+
+    _strip = field_validator("name")(_stripped)
 
 
 class DatasetUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: str | None = Field(None, min_length=1, max_length=200)
+    name: str | None = _name(None, what="the dataset's new name")
     clips: list[DatasetClip] | None = Field(None, max_length=100_000)
+
+    _strip = field_validator("name")(_stripped)
 
 
 class Dataset(BaseModel):
@@ -159,13 +184,15 @@ class DatasetImport(BaseModel):
     model_config = ConfigDict(extra="forbid")
     path: str = Field(min_length=1, max_length=4096,
                       description="a folder (or .tar.gz) on the server, under DATA_DIR/import or GESTURE_IMPORT_ROOTS")
-    name: str | None = Field(None, min_length=1, max_length=200)
+    name: str | None = _name(None, what="the dataset's name (default: the folder's)")
     format: Literal["auto", "skeleton-sequence", "msr-action3d", "ntu", "openpose-json"] = "auto"
     split: Literal["cross-subject", "random"] = Field(
         "cross-subject", description="cross-subject: every second subject is test (falls back to random when "
                                      "subjects are unknown); random: test_fraction of the clips")
     test_fraction: float = Field(0.3, ge=0, le=1)
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=SEED_MAX)
+
+    _strip = field_validator("name")(_stripped)
 
 
 class DatasetImportStarted(BaseModel):
@@ -175,7 +202,7 @@ class DatasetImportStarted(BaseModel):
 class TrainingIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     dataset_id: str = Field(min_length=1, max_length=64)
-    name: str = Field("model", min_length=1, max_length=200)
+    name: str = _name("model", what="the model's name")
     variant: Literal["neutral", "vanilla", "generated"] = "neutral"
     alpha: float = Field(0.8, ge=0, le=100)
     beta: float = Field(0.4, ge=0, le=100)
@@ -196,7 +223,9 @@ class TrainingIn(BaseModel):
                                "front); 0 gives the paper's single codebook")
     posture_weight: float = Field(0.15, ge=0, lt=1, description="the share of each frame's vote that goes to its "
                                   "posture words")
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=SEED_MAX)
+
+    _strip = field_validator("name")(_stripped)
 
 
 EvaluationProtocol = Literal["recognition", "streams", "continuous"]
@@ -211,7 +240,7 @@ class EvaluationIn(BaseModel):
                                    "(test segments joined at random, `repeats` times); continuous: each test clip's "
                                    "labelled tracks run as recorded, time outside segments negative")
     repeats: int = Field(10, ge=1, le=1000)
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=SEED_MAX)
 
 
 class Evaluation(BaseModel):

@@ -11,16 +11,16 @@ from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse
 from starlette.responses import MalformedRangeHeader, RangeNotSatisfiable
 
-from gesturelets.app.deps import Auth, JobsDep, SettingsDep, StorageDep
+from gesturelets.app.deps import JobsDep, SettingsDep, StorageDep, TokenGateDep
 from gesturelets.app.jobs import JobManager, JobSpec
-from gesturelets.app.schemas import Clip, ClipUpload, Job
+from gesturelets.app.schemas import Clip, ClipUpload, Job, MediaLink, ts
 from gesturelets.app.settings import Settings
 from gesturelets.app.storage import ClipRecord, NotFound, Storage, new_id
 from gesturelets.app.uploads import multipart_body_schema, receive_upload
 from gesturelets.app.worker import SKELETON_FORMATS, VIDEO_EXTENSIONS, upload_format
-from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.common import PROTECTED, content_disposition, errors
 
-router = APIRouter(prefix="/api/clips", tags=["clips"])
+router = APIRouter(prefix="/api/clips", tags=["clips"], **PROTECTED)
 
 ACCEPTED = (f"upload a video ({', '.join(VIDEO_EXTENSIONS)}) or a skeleton file: "
             + "; ".join(SKELETON_FORMATS.values()))
@@ -64,7 +64,7 @@ def start_extraction(storage: Storage, jobs: JobManager, settings: Settings, cli
         on_done=on_done, on_fail=on_fail, on_progress=on_progress))
 
 
-@router.post("", status_code=202, response_model=ClipUpload, dependencies=[Auth],
+@router.post("", status_code=202, response_model=ClipUpload,
              responses=errors(400, 401, 413, 415),
              openapi_extra=multipart_body_schema(ACCEPTED),
              summary="Upload a video or skeleton file; extraction runs as a background job")
@@ -72,7 +72,7 @@ async def upload_clip(request: Request, settings: SettingsDep, storage: StorageD
     up = await receive_upload(request, storage.tmp_dir, settings.max_upload_bytes, _accept, ACCEPTED)
     if up.size == 0:
         up.discard()
-        raise HTTPException(400, f"the uploaded file {up.filename!r} is empty")
+        raise HTTPException(400, f"the uploaded file {up.display_name!r} is empty")
     clip_id = new_id("c")
     clip_dir = storage.clip_dir(clip_id)
     try:
@@ -80,8 +80,8 @@ async def upload_clip(request: Request, settings: SettingsDep, storage: StorageD
         dest = clip_dir / up.filename
         os.replace(up.path, dest)
         kind = "video" if up.kind == "video" else "skeletons"
-        _, job = storage.create_clip_with_job(clip_id, Path(up.filename).stem or up.filename, kind, up.filename,
-                                              up.kind, {"clip_id": clip_id, "format": up.kind})
+        _, job = storage.create_clip_with_job(clip_id, Path(up.display_name).stem or up.display_name, kind,
+                                              up.filename, up.kind, {"clip_id": clip_id, "format": up.kind})
     except BaseException:
         up.discard()
         shutil.rmtree(clip_dir, ignore_errors=True)
@@ -101,7 +101,7 @@ def get_clip(clip_id: str, storage: StorageDep) -> Clip:
     return Clip.of(storage.get_clip(clip_id))
 
 
-@router.delete("/{clip_id}", status_code=204, dependencies=[Auth], responses=errors(401, 404),
+@router.delete("/{clip_id}", status_code=204, responses=errors(401, 404),
                summary="Delete a clip, its files and labels (its extraction job is cancelled)")
 def delete_clip(clip_id: str, storage: StorageDep, jobs: JobsDep) -> Response:
     clip = storage.get_clip(clip_id)
@@ -133,16 +133,24 @@ def get_skeletons(clip_id: str, storage: StorageDep) -> Response:
     doc["segments"] = clip.segments
     name = Path(clip.name).stem or clip_id
     return Response(json.dumps(doc, separators=(",", ":")), media_type="application/json",
-                    headers={"Content-Disposition": f'inline; filename="{_ascii(name)}.skeletons.json"'})
+                    headers={"Content-Disposition": content_disposition("inline", f"{name}.skeletons.json")})
 
 
-def _ascii(s: str) -> str:
-    return "".join(c if c.isascii() and c.isprintable() and c not in '"\\' else "_" for c in s)
+@router.get("/{clip_id}/video-link", response_model=MediaLink, responses=errors(404),
+            summary="A signed link to the clip's video for a <video> element (works without the token until it "
+                    "expires)")
+def get_video_link(clip_id: str, storage: StorageDep, gate: TokenGateDep) -> MediaLink:
+    clip = storage.get_clip(clip_id)
+    if not clip.has_video or not clip.upload_file:
+        raise HTTPException(404, f"clip {clip_id} has no video (it was uploaded as {clip.upload_format})")
+    url, expires = gate.media_link(router.url_path_for("get_video", clip_id=clip_id))
+    return MediaLink(url=url, expires_at=ts(expires))
 
 
 @router.get("/{clip_id}/video", responses={**errors(400, 404, 416), 200: {"description": "the uploaded video",
             "content": {"video/mp4": {}}}, 206: {"description": "the requested byte range"}},
-            summary="Download the uploaded video (HTTP Range requests supported for seeking)")
+            summary="Download the uploaded video (HTTP Range requests supported for seeking); the token, or a "
+                    "link from /video-link")
 def get_video(clip_id: str, request: Request, storage: StorageDep) -> Response:
     clip = storage.get_clip(clip_id)
     if not clip.has_video or not clip.upload_file:

@@ -8,14 +8,14 @@ from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Response
 
-from gesturelets.app.deps import Auth, JobsDep, SettingsDep, StorageDep
+from gesturelets.app.deps import JobsDep, SettingsDep, StorageDep
 from gesturelets.app.jobs import JobSpec
 from gesturelets.app.schemas import Dataset, DatasetClip, DatasetImport, DatasetImportStarted, DatasetIn, DatasetUpdate, Job
 from gesturelets.app.settings import Settings
 from gesturelets.app.storage import Storage, new_id
-from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.common import PROTECTED, errors
 
-router = APIRouter(prefix="/api/datasets", tags=["datasets"])
+router = APIRouter(prefix="/api/datasets", tags=["datasets"], **PROTECTED)
 
 
 def _check_clips(storage: Storage, clips: list[DatasetClip]) -> list[dict]:
@@ -35,7 +35,7 @@ def list_datasets(storage: StorageDep) -> list[Dataset]:
     return [Dataset.of(r) for r in storage.list_datasets()]
 
 
-@router.post("", status_code=201, response_model=Dataset, dependencies=[Auth], responses=errors(401, 422))
+@router.post("", status_code=201, response_model=Dataset, responses=errors(401, 422))
 def create_dataset(body: DatasetIn, storage: StorageDep) -> Dataset:
     clips = _check_clips(storage, body.clips)
     return Dataset.of(storage.get_dataset(storage.create_dataset(body.name.strip(), clips)))
@@ -46,7 +46,7 @@ def get_dataset(dataset_id: str, storage: StorageDep) -> Dataset:
     return Dataset.of(storage.get_dataset(dataset_id))
 
 
-@router.put("/{dataset_id}", response_model=Dataset, dependencies=[Auth], responses=errors(401, 404, 422),
+@router.put("/{dataset_id}", response_model=Dataset, responses=errors(401, 404, 422),
             summary="Rename and/or replace the clip list (each clip with its split)")
 def update_dataset(dataset_id: str, body: DatasetUpdate, storage: StorageDep) -> Dataset:
     storage.get_dataset(dataset_id)
@@ -54,7 +54,7 @@ def update_dataset(dataset_id: str, body: DatasetUpdate, storage: StorageDep) ->
     return Dataset.of(storage.replace_dataset(dataset_id, body.name.strip() if body.name else None, clips))
 
 
-@router.delete("/{dataset_id}", status_code=204, dependencies=[Auth], responses=errors(401, 404),
+@router.delete("/{dataset_id}", status_code=204, responses=errors(401, 404),
                summary="Delete the dataset (its clips stay)")
 def delete_dataset(dataset_id: str, storage: StorageDep) -> Response:
     storage.delete_dataset(dataset_id)
@@ -62,23 +62,32 @@ def delete_dataset(dataset_id: str, storage: StorageDep) -> Response:
 
 
 def _resolve_import_path(settings: Settings, raw: str) -> Path:
-    p = Path(raw).expanduser()
-    if not p.is_absolute():
-        p = settings.data_dir / "import" / p
-    try:
-        p = p.resolve(strict=True)
-    except (FileNotFoundError, RuntimeError, OSError):
-        raise HTTPException(404, f"path {raw!r} does not exist on the server") from None
+    """The folder (or archive) to import. Whether a path exists is said only inside the import folders."""
     roots = []
     for r in settings.import_dirs:
         try:
             roots.append(Path(r).expanduser().resolve())
-        except OSError:
+        except (OSError, RuntimeError, ValueError):
             pass
-    if not any(p == r or r in p.parents for r in roots):
-        raise HTTPException(403, f"path {raw!r} is outside the folders this server may import from "
-                                 f"({', '.join(map(str, roots))}); copy the files under "
-                                 f"{roots[0]} or add the folder to GESTURE_IMPORT_ROOTS")
+    if "\x00" in raw:
+        raise HTTPException(422, "path: must not contain a NUL character")
+    p = Path(raw).expanduser()
+    if not p.is_absolute():
+        p = settings.data_dir / "import" / p
+    try:
+        p = p.resolve()
+    except (OSError, RuntimeError, ValueError):
+        p = None
+    if p is None or not any(p == r or r in p.parents for r in roots):
+        raise HTTPException(403, f"path {raw!r} is outside the folders this server may import from: copy the "
+                                 f"files under DATA_DIR/import (a relative path is looked up there) or add the "
+                                 f"folder to GESTURE_IMPORT_ROOTS")
+    try:
+        exists = p.exists()
+    except OSError:  # a name too long for the file system
+        exists = False
+    if not exists:
+        raise HTTPException(404, f"path {raw!r} does not exist in the import folders")
     return p
 
 
@@ -124,7 +133,7 @@ def _split(items: list[dict], how: str, test_fraction: float, seed: int) -> list
     return ["test" if i in test else "train" for i in range(len(items))]
 
 
-@router.post("/import", status_code=202, response_model=DatasetImportStarted, dependencies=[Auth],
+@router.post("/import", status_code=202, response_model=DatasetImportStarted,
              responses=errors(401, 403, 404, 422),
              summary="Import a server folder of skeleton files as clips + a dataset (background job; its result "
                      "holds dataset_id)")

@@ -5,16 +5,16 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Query
 
-from gesturelets.app.deps import Auth, JobsDep, StorageDep
+from gesturelets.app.deps import JobsDep, StorageDep
 from gesturelets.app.jobs import JobSpec
 from gesturelets.app.schemas import Evaluation, EvaluationIn, Job
-from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.common import PROTECTED, errors
 from gesturelets.app.routers.training import labelled_clips
 
-router = APIRouter(prefix="/api/evaluations", tags=["evaluations"])
+router = APIRouter(prefix="/api/evaluations", tags=["evaluations"], **PROTECTED)
 
 
-@router.post("", status_code=202, response_model=Job, dependencies=[Auth], responses=errors(401, 404, 409, 422),
+@router.post("", status_code=202, response_model=Job, responses=errors(401, 404, 409, 422),
              summary="Evaluate a model on the dataset's test split (the job's target_id is the evaluation id)")
 def start_evaluation(body: EvaluationIn, storage: StorageDep, jobs: JobsDep) -> Job:
     storage.get_model(body.model_id)

@@ -6,9 +6,10 @@ from datetime import datetime
 from fastapi import APIRouter, Query
 
 from gesturelets.app.deps import StorageDep
+from gesturelets.app.routers.common import PROTECTED
 from gesturelets.app.schemas import Event
 
-router = APIRouter(prefix="/api/events", tags=["events"])
+router = APIRouter(prefix="/api/events", tags=["events"], **PROTECTED)
 
 
 @router.get("", response_model=list[Event], summary="Gesture events, newest first")

@@ -1,11 +1,13 @@
-"""Health, info and Prometheus metrics."""
+"""Health (open: a load balancer or a robot's supervisor asks it), info and Prometheus metrics (behind the
+token unless GESTURE_METRICS_PUBLIC)."""
 from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response
 
 from gesturelets.app import metrics
-from gesturelets.app.deps import ActiveModelDep, SettingsDep, StorageDep
+from gesturelets.app.deps import ActiveModelDep, Auth, SettingsDep, StorageDep
 from gesturelets.app.jobs import refresh_job_metrics
+from gesturelets.app.routers.common import PROTECTED, errors
 from gesturelets.app.schemas import Health, Info
 from gesturelets.app.worker import SKELETON_FORMATS, VIDEO_EXTENSIONS
 
@@ -23,7 +25,7 @@ def healthz(storage: StorageDep, active: ActiveModelDep) -> Health:
                   jobs_queued=counts["queued"])
 
 
-@router.get("/api/info", response_model=Info)
+@router.get("/api/info", response_model=Info, **PROTECTED)
 def info(request: Request, settings: SettingsDep, active: ActiveModelDep) -> Info:
     from importlib.metadata import PackageNotFoundError, version
     try:
@@ -38,8 +40,9 @@ def info(request: Request, settings: SettingsDep, active: ActiveModelDep) -> Inf
                 streaming=bool(getattr(request.app.state, "streaming_enabled", False)))
 
 
-@router.get("/metrics", response_class=Response, responses={200: {"description": "Prometheus text format",
-            "content": {"text/plain": {}}}}, summary="Prometheus metrics")
+@router.get("/metrics", response_class=Response, dependencies=[Auth], responses={**errors(401, 429), 200: {
+            "description": "Prometheus text format", "content": {"text/plain": {}}}},
+            summary="Prometheus metrics (needs the token unless the server has GESTURE_METRICS_PUBLIC)")
 def prometheus(storage: StorageDep) -> Response:
     refresh_job_metrics(storage)
     return Response(metrics.render(), media_type=metrics.CONTENT_TYPE)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 from fastapi import APIRouter, HTTPException
 
-from gesturelets.app.deps import Auth, StorageDep
+from gesturelets.app.deps import StorageDep
 from gesturelets.app.schemas import Labels, SegmentModel
 from gesturelets.app.storage import ClipRecord
 from gesturelets.app.routers.clips import ensure_ready
-from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.common import PROTECTED, errors
 
-router = APIRouter(tags=["labels"])
+router = APIRouter(tags=["labels"], **PROTECTED)
 
 
 def check_segments(clip: ClipRecord, segments: list[SegmentModel]) -> list[dict]:
@@ -40,7 +40,7 @@ def get_labels(clip_id: str, storage: StorageDep) -> Labels:
     return Labels(segments=storage.get_clip(clip_id).segments)
 
 
-@router.put("/api/clips/{clip_id}/labels", response_model=Labels, dependencies=[Auth], responses=errors(401, 404, 409, 422),
+@router.put("/api/clips/{clip_id}/labels", response_model=Labels, responses=errors(401, 404, 409, 422),
             summary="Replace the clip's labelled segments (validated against its tracks: no overlaps per track)")
 def put_labels(clip_id: str, body: Labels, storage: StorageDep) -> Labels:
     clip = storage.get_clip(clip_id)

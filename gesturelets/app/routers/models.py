@@ -12,16 +12,18 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from gesturelets.app.active_model import ActiveModel
-from gesturelets.app.deps import ActiveModelDep, Auth, SettingsDep, StorageDep
+from gesturelets.app.deps import ActiveModelDep, SettingsDep, StorageDep
+from gesturelets.app.jobs import WorkerFailed, run_in_worker
 from gesturelets.app.schemas import Model
+from gesturelets.app.settings import Settings
 from gesturelets.app.storage import ModelRecord, Storage, new_id
 from gesturelets.app.uploads import multipart_body_schema, receive_upload
-from gesturelets.app.worker import model_info
-from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.common import PROTECTED, content_disposition, errors
 
 log = logging.getLogger("gesturelets.models")
-router = APIRouter(prefix="/api/models", tags=["models"])
+router = APIRouter(prefix="/api/models", tags=["models"], **PROTECTED)
 _activate_lock = asyncio.Lock()
+IMPORT_TIMEOUT_S = 120.0
 
 
 def model_format_errors() -> tuple[type[BaseException], ...]:
@@ -55,7 +57,7 @@ def get_model(model_id: str, storage: StorageDep) -> Model:
     return Model.of(storage.get_model(model_id))
 
 
-@router.post("/{model_id}/activate", response_model=Model, dependencies=[Auth], responses=errors(401, 404, 409, 422),
+@router.post("/{model_id}/activate", response_model=Model, responses=errors(401, 404, 409, 422),
              summary="Make this the live model; open streams switch at their next frame")
 async def activate(model_id: str, storage: StorageDep, holder: ActiveModelDep) -> Model:
     async with _activate_lock:
@@ -74,30 +76,30 @@ def export(model_id: str, storage: StorageDep) -> Response:
         data = export_model_archive(storage.model_dir(model_id))
     except FileNotFoundError:
         raise HTTPException(409, f"model {model_id}'s files are missing on disk") from None
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in record.name) or model_id
+    name = "".join(c if c.isalnum() or c in "-_. " else "_" for c in record.name).strip() or model_id
     return Response(data, media_type="application/zip",
-                    headers={"Content-Disposition": f'attachment; filename="{safe}.gesturelets-model.zip"'})
+                    headers={"Content-Disposition": content_disposition("attachment", f"{name}.gesturelets-model.zip")})
 
 
-@router.post("/import", status_code=201, response_model=Model, dependencies=[Auth],
+@router.post("/import", status_code=201, response_model=Model,
              responses=errors(400, 401, 413, 415, 422),
              openapi_extra=multipart_body_schema("a zip exported by GET /api/models/{id}/export"),
-             summary="Import a model zip (validated: our format only, npz + JSON, no pickle)")
+             summary="Import a model zip (validated in a worker process under GESTURE_IMPORT_MEMORY_BYTES: our "
+                     "format only, npz + JSON, no pickle, array sizes checked against model.json first)")
 async def import_model(request: Request, settings: SettingsDep, storage: StorageDep) -> Model:
     up = await receive_upload(request, storage.tmp_dir, settings.max_upload_bytes,
                               lambda name, ctype: "zip" if name.lower().endswith(".zip") else None,
                               "upload a .zip exported by GET /api/models/{id}/export")
     try:
-        record = await run_in_threadpool(_import_file, storage, up.path, Path(up.filename).name)
+        record = await run_in_threadpool(_import_file, storage, settings, up.path, up.display_name)
     finally:
         up.discard()
     return Model.of(record)
 
 
-def _import_file(storage: Storage, path: Path, filename: str) -> ModelRecord:
-    from gesturelets.recognition.model_io import import_model_archive, load_model
-
-    data = path.read_bytes()
+def _import_file(storage: Storage, settings: Settings, path: Path, filename: str) -> ModelRecord:
+    """Check and unpack the archive in a worker process under GESTURE_IMPORT_MEMORY_BYTES (an archive
+    that inflates to gigabytes fails there, not in the server), then install it."""
     if not zipfile.is_zipfile(path):
         raise HTTPException(400, f"{filename} is not a zip archive; upload a file exported by "
                                  f"GET /api/models/{{id}}/export")
@@ -106,19 +108,17 @@ def _import_file(storage: Storage, path: Path, filename: str) -> ModelRecord:
     dest = work / "model"
     try:
         try:
-            import_model_archive(data, dest)
-            model = load_model(dest)
-        except model_format_errors() as e:
+            result = run_in_worker("import_model", {"archive_path": str(path), "dest_dir": str(dest),
+                                                    "work_dir": str(work)},
+                                   timeout_s=IMPORT_TIMEOUT_S, memory_bytes=settings.import_memory_bytes)
+        except WorkerFailed as e:
             raise HTTPException(422, f"{filename} is not a gesturelets model archive: {e}") from None
-        except (zipfile.BadZipFile, ValueError, KeyError, OSError) as e:
-            raise HTTPException(422, f"{filename} is not a gesturelets model archive: {e}") from None
-        info = model_info(model)
         name = filename[:-len(".gesturelets-model.zip")] if filename.endswith(".gesturelets-model.zip") \
             else Path(filename).stem
         final = storage.model_dir(model_id)
         shutil.move(str(dest), final)
         try:
-            storage.insert_model(model_id, name or model_id, "imported", info)
+            storage.insert_model(model_id, name or model_id, "imported", result["info"])
         except BaseException:
             shutil.rmtree(final, ignore_errors=True)
             raise
@@ -127,7 +127,7 @@ def _import_file(storage: Storage, path: Path, filename: str) -> ModelRecord:
     return storage.get_model(model_id)
 
 
-@router.delete("/{model_id}", status_code=204, dependencies=[Auth], responses=errors(401, 404, 409))
+@router.delete("/{model_id}", status_code=204, responses=errors(401, 404, 409))
 def delete(model_id: str, storage: StorageDep, holder: ActiveModelDep) -> Response:
     record = storage.get_model(model_id)
     if record.active or holder.model_id == model_id:

@@ -12,9 +12,9 @@ from fastapi import APIRouter, HTTPException, Response, WebSocket, status
 
 from gesturelets.app.deps import Auth, StreamServiceDep
 from gesturelets.app.streaming.protocol import CLOSE_NOT_FOUND
-from gesturelets.app.streaming.session import authorize_websocket
 from gesturelets.app.streaming.sources import SourceCreate, SourceInfo, TooManySources
-from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.common import PROTECTED, errors
+from gesturelets.app.security import authorize_websocket
 
 router = APIRouter(tags=["sources"])
 
@@ -24,7 +24,7 @@ def _not_found(source_id: str) -> HTTPException:
 
 
 @router.post("/api/sources", status_code=status.HTTP_201_CREATED, response_model=SourceInfo,
-             dependencies=[Auth], responses=errors(400, 401, 409, 422))
+             dependencies=[Auth], responses=errors(400, 401, 403, 409, 422, 429))
 async def create_source(body: SourceCreate, service: StreamServiceDep) -> SourceInfo:
     """Start reading a webcam (``uri`` = index), an RTSP/HTTP URL or a video file on the server."""
     try:
@@ -36,12 +36,13 @@ async def create_source(body: SourceCreate, service: StreamServiceDep) -> Source
     return runner.info()
 
 
-@router.get("/api/sources", response_model=list[SourceInfo])
+@router.get("/api/sources", response_model=list[SourceInfo], **PROTECTED)
 async def list_sources(service: StreamServiceDep) -> list[SourceInfo]:
     return [r.info() for r in service.sources.sources.values()]
 
 
-@router.get("/api/sources/{source_id}", response_model=SourceInfo, responses=errors(404))
+@router.get("/api/sources/{source_id}", response_model=SourceInfo, dependencies=[Auth],
+            responses=errors(401, 404, 429))
 async def get_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
     runner = service.sources.get(source_id)
     if runner is None:
@@ -50,7 +51,7 @@ async def get_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
 
 
 @router.delete("/api/sources/{source_id}", status_code=status.HTTP_204_NO_CONTENT,
-               dependencies=[Auth], responses=errors(401, 404))
+               dependencies=[Auth], responses=errors(401, 404, 429))
 async def delete_source(source_id: str, service: StreamServiceDep) -> Response:
     """Stop the source and close its viewers (close code 1001)."""
     if not await service.sources.delete(source_id):

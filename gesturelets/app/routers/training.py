@@ -6,13 +6,13 @@ import shutil
 
 from fastapi import APIRouter, HTTPException
 
-from gesturelets.app.deps import Auth, JobsDep, StorageDep
+from gesturelets.app.deps import JobsDep, StorageDep
 from gesturelets.app.jobs import JobSpec
 from gesturelets.app.schemas import Job, TrainingIn
 from gesturelets.app.storage import DatasetRecord, Storage, new_id
-from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.common import PROTECTED, errors
 
-router = APIRouter(prefix="/api/training", tags=["training"])
+router = APIRouter(prefix="/api/training", tags=["training"], **PROTECTED)
 
 
 def labelled_clips(storage: Storage, dataset: DatasetRecord, split: str) -> list[dict]:
@@ -38,7 +38,7 @@ def labelled_clips(storage: Storage, dataset: DatasetRecord, split: str) -> list
     return out
 
 
-@router.post("", status_code=202, response_model=Job, dependencies=[Auth], responses=errors(401, 404, 409, 422),
+@router.post("", status_code=202, response_model=Job, responses=errors(401, 404, 409, 422),
              summary="Train a model on the dataset's train split")
 def start_training(body: TrainingIn, storage: StorageDep, jobs: JobsDep) -> Job:
     dataset = storage.get_dataset(body.dataset_id)
