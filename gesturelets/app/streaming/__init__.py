@@ -31,13 +31,12 @@ from gesturelets.app.streaming.protocol import (CLOSE_GOING_AWAY, CLOSE_NOT_FOUN
                                                 HelloMessage, SkeletonPerson, SkeletonsMessage, keypoints_from_json,
                                                 keypoints_to_json)
 from gesturelets.app.streaming.service import StreamService, get_stream_service, shutdown_streaming
-from gesturelets.app.streaming.session import Sender, StreamSession, authorize_websocket
+from gesturelets.app.streaming.session import Sender, StreamSession
 from gesturelets.app.streaming.slot import LatestSlot
 from gesturelets.app.streaming.sources import SourceCreate, SourceInfo, SourceManager, SourceRunner, TooManySources, Viewer
 
 __all__ = ["CLOSE_GOING_AWAY", "CLOSE_NOT_FOUND", "CLOSE_UNAUTHORIZED", "FrameDecodeError", "FrameHeader",
            "FrameProcessor", "GestureRef", "HelloMessage", "LatestSlot", "Sender", "SkeletonPerson",
            "SkeletonsMessage", "SourceCreate", "SourceInfo", "SourceManager", "SourceRunner", "StreamConfig",
-           "StreamService", "StreamSession", "TooManySources", "Viewer", "WorkItem", "authorize_websocket",
-           "decode_frame", "get_stream_service", "jpeg_size", "keypoints_from_json", "keypoints_to_json",
-           "shutdown_streaming"]
+           "StreamService", "StreamSession", "TooManySources", "Viewer", "WorkItem", "decode_frame",
+           "get_stream_service", "jpeg_size", "keypoints_from_json", "keypoints_to_json", "shutdown_streaming"]

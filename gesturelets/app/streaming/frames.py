@@ -1,12 +1,18 @@
-"""Binary frames of a stream: a JPEG's size from its header, and decoding at the size the pose model
-needs."""
+"""Binary frames of a stream: a JPEG's or PNG's size from its header, and decoding at the size the pose
+model needs. Only JPEG and PNG are decoded, and only when the size their header declares is at most
+``max_pixels``: a 1 MB PNG can declare 20000 x 20000 pixels (1.2 GB decoded)."""
 from __future__ import annotations
 
 import numpy as np
 
 
 class FrameDecodeError(ValueError):
-    """A binary frame that is neither JPEG nor PNG (or is truncated)."""
+    """A binary frame that is neither JPEG nor PNG, is truncated, or is too large."""
+
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: the default of GESTURE_MAX_FRAME_PIXELS (4096 x 4096: far above what a pose model is given)
+MAX_FRAME_PIXELS = 4096 * 4096
 
 
 _SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
@@ -39,7 +45,15 @@ def jpeg_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
-def decode_frame(data: bytes, target: tuple[int, int] | None = None) -> tuple[np.ndarray, tuple[int, int]]:
+def png_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk; None if not a PNG."""
+    if len(data) < 24 or not data.startswith(PNG_MAGIC) or data[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def decode_frame(data: bytes, target: tuple[int, int] | None = None,
+                 max_pixels: int = MAX_FRAME_PIXELS) -> tuple[np.ndarray, tuple[int, int]]:
     """Decode a JPEG/PNG message into BGR; return (image, (original width, original height)).
 
     Resize early: a JPEG much larger than the pose model's processing size ``target`` (W, H) is
@@ -50,9 +64,19 @@ def decode_frame(data: bytes, target: tuple[int, int] | None = None) -> tuple[np
 
     if not data:
         raise FrameDecodeError("empty binary frame: send a JPEG or PNG image")
+    size = jpeg_size(data)
+    declared = size or png_size(data)
+    if declared is None:
+        raise FrameDecodeError(f"the binary frame ({len(data)} bytes, starting {data[:4].hex()}) is not a JPEG or "
+                               f"PNG image (or its header is cut off): send a complete JPEG or PNG")
+    if declared[0] * declared[1] > max_pixels:
+        raise FrameDecodeError(f"the frame declares {declared[0]}x{declared[1]} pixels, more than the "
+                               f"{max_pixels} this server decodes (GESTURE_MAX_FRAME_PIXELS); send it smaller "
+                               f"(the pose model sees {target[0]}x{target[1]} anyway)" if target else
+                               f"the frame declares {declared[0]}x{declared[1]} pixels, more than the {max_pixels} "
+                               f"this server decodes (GESTURE_MAX_FRAME_PIXELS)")
     buf = np.frombuffer(data, dtype=np.uint8)
     flag = cv2.IMREAD_COLOR
-    size = jpeg_size(data)
     if size is not None and target is not None:
         w, h = size
         fit = min(target[0] / w, target[1] / h)

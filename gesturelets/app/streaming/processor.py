@@ -162,7 +162,8 @@ class FrameProcessor:
             sx = sy = 1.0
         else:
             if item.kind == "image":
-                image, (width, height) = decode_frame(item.data, tuple(self.pose_model.size))
+                image, (width, height) = decode_frame(item.data, tuple(self.pose_model.size),
+                                                      self.service.settings.max_frame_pixels)
                 sx, sy = width / image.shape[1], height / image.shape[0]
             else:
                 image = item.data

@@ -12,8 +12,10 @@ if TYPE_CHECKING:
     from gesturelets.inference.types import Person
 
 #: close codes (application range 4000-4999 plus the standard ones)
-CLOSE_UNAUTHORIZED = 4401
+CLOSE_UNAUTHORIZED = 4401  # missing or wrong token
+CLOSE_FORBIDDEN = 4403  # a token-less server reached off loopback
 CLOSE_NOT_FOUND = 4404
+CLOSE_TOO_MANY = 4429  # too many wrong tokens from this address: wait
 CLOSE_GOING_AWAY = 1001
 
 
@@ -40,9 +42,13 @@ class FrameHeader(_Message):
     timestamp: float | None = None
 
 
+#: joints a skeletons message's person may have (the largest joint set, NTU's, has 25)
+MAX_JOINTS = 64
+
+
 class SkeletonPerson(_Message):
-    keypoints: list[list[float | None] | None]
-    box: list[float] | None = None
+    keypoints: list[list[float | None] | None] = Field(max_length=MAX_JOINTS)
+    box: list[float] | None = Field(default=None, max_length=4)
     score: float | None = None
 
 

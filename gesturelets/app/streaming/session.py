@@ -1,5 +1,5 @@
-"""``/ws/stream``: one :class:`StreamSession` per tablet connection, the socket's :class:`Sender`, and
-the token check every streaming WebSocket starts with."""
+"""``/ws/stream``: one :class:`StreamSession` per tablet connection, and the socket's :class:`Sender`
+(the token check every WebSocket starts with is :func:`gesturelets.app.security.authorize_websocket`)."""
 from __future__ import annotations
 
 import asyncio
@@ -15,8 +15,7 @@ from gesturelets.app import metrics
 from gesturelets.app.storage import dump_json
 from gesturelets.app.streaming.frames import FrameDecodeError
 from gesturelets.app.streaming.processor import FrameProcessor, WorkItem
-from gesturelets.app.streaming.protocol import (CLOSE_UNAUTHORIZED, FrameHeader, HelloMessage, SkeletonsMessage,
-                                                validation_message)
+from gesturelets.app.streaming.protocol import FrameHeader, HelloMessage, SkeletonsMessage, validation_message
 from gesturelets.app.streaming.slot import LatestSlot
 
 if TYPE_CHECKING:
@@ -25,20 +24,6 @@ if TYPE_CHECKING:
     from gesturelets.app.streaming.service import StreamService
 
 log = logging.getLogger("gesturelets.app.streaming")
-
-
-async def authorize_websocket(websocket: WebSocket) -> bool:
-    """Accept the socket; when the token (``?token=`` or a bearer header) is missing or wrong, close it
-    with 4401 and a reason (accepting first, so that every client library sees the code and reason)."""
-    from gesturelets.app.deps import websocket_authorised
-
-    await websocket.accept()
-    if websocket_authorised(websocket):
-        return True
-    given = websocket.query_params.get("token") or websocket.headers.get("authorization")
-    reason = "missing token: connect with ?token=TOKEN" if not given else "wrong token"
-    await websocket.close(code=CLOSE_UNAUTHORIZED, reason=reason)
-    return False
 
 
 class Sender:
@@ -153,18 +138,25 @@ class StreamSession:
     async def _on_text(self, text: str) -> None:
         try:
             obj = json.loads(text)
-        except ValueError:
-            await self._error("a text message must be JSON: {\"type\": \"hello\" | \"config\" | \"frame\" | "
-                              "\"skeletons\" | \"ping\", ...}")
+        except (ValueError, RecursionError):
+            await self._error("a text message must be JSON (and not nested deeply): {\"type\": \"hello\" | "
+                              "\"config\" | \"frame\" | \"skeletons\" | \"ping\", ...}")
             return
         kind = obj.get("type") if isinstance(obj, dict) else None
         try:
-            if kind in ("hello", "config"):
+            if kind == "auth":
+                pass  # the token message of a client that sends it whether or not the server needs it
+            elif kind in ("hello", "config"):
                 hello = HelloMessage.model_validate(obj)
                 await self._configure(hello, reason=kind)
             elif kind == "frame":
                 self._header = FrameHeader.model_validate(obj)
             elif kind == "skeletons":
+                people, most = obj.get("people"), self.service.settings.max_people_per_frame
+                if isinstance(people, list) and len(people) > most:
+                    await self._error(f"a skeletons message with {len(people)} people; at most {most} a frame "
+                                      f"(GESTURE_MAX_PEOPLE_PER_FRAME)", frame_id=obj.get("frame_id"))
+                    return
                 msg = SkeletonsMessage.model_validate(obj)
                 index = self.received
                 self.received += 1

@@ -1,21 +1,31 @@
 """Server-side sources (``/api/sources``): a webcam, an RTSP/HTTP stream or a video file the server
 reads itself, each a :class:`SourceRunner` that processes its frames and broadcasts the results to
-its :class:`Viewer` sockets; the :class:`SourceManager` holds them."""
+its :class:`Viewer` sockets; the :class:`SourceManager` holds them.
+
+What a source may open is limited: a file only under DATA_DIR/media or GESTURE_SOURCE_ROOTS (and the
+refusal never says whether a path elsewhere exists), a URL only with a camera's scheme (rtsp, rtsps,
+http, https), no listening options, and only to GESTURE_SOURCE_NETWORKS when that is set. Each source
+reads in its own process (:mod:`.reader`), so one that hangs while opening holds up no other."""
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 import logging
+import socket
 import threading
 import time
 import uuid
 from collections import deque
+from pathlib import Path
 from typing import TYPE_CHECKING, Literal
+from urllib.parse import parse_qsl, urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from gesturelets.app import metrics
 from gesturelets.app.streaming.processor import FrameProcessor, StreamConfig, WorkItem
 from gesturelets.app.streaming.protocol import CLOSE_GOING_AWAY, HelloMessage
+from gesturelets.app.streaming.reader import ReaderProcess
 from gesturelets.app.streaming.session import Sender
 from gesturelets.app.streaming.slot import LatestSlot
 from gesturelets.inference.fisheye import FisheyeCalibration
@@ -38,6 +48,10 @@ MAX_SOURCES = 16
 BACKOFF_INITIAL_S = 0.5
 BACKOFF_MAX_S = 30.0
 
+#: what a camera speaks; FFmpeg's other protocols (tcp, udp, file, concat, ...) can listen or read files
+URL_SCHEMES = ("rtsp", "rtsps", "http", "https")
+MAX_URI = 2048
+
 
 class SourceCreate(BaseModel):
     """``POST /api/sources``: a camera or a video the server reads itself."""
@@ -45,8 +59,10 @@ class SourceCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     kind: Literal["file", "webcam", "url"]
-    uri: str = Field(min_length=1, description="file path on the server, webcam index ('0'), or rtsp:// / "
-                                               "http(s):// URL")
+    uri: str = Field(min_length=1, max_length=MAX_URI,
+                     description="file: a path under DATA_DIR/media or GESTURE_SOURCE_ROOTS (relative paths are "
+                                 "looked up there); webcam: an index ('0'); url: rtsp://, rtsps://, http:// or "
+                                 "https:// (hosts limited by GESTURE_SOURCE_NETWORKS when set)")
     name: str | None = Field(default=None, max_length=200)
     fisheye: FisheyeCalibration | None = Field(
         default=None, description="fish-eye calibration (K 3x3, D k1..k4 at calibration size; balance): frames "
@@ -64,7 +80,7 @@ class SourceInfo(BaseModel):
     id: str
     name: str
     kind: Literal["file", "webcam", "url"]
-    uri: str
+    uri: str = Field(description="a URL with its password masked; a file relative to its source folder")
     loop: bool
     fisheye: bool
     state: SourceState
@@ -96,6 +112,81 @@ def _redact(uri: str) -> str:
     return uri
 
 
+def check_source_url(uri: str, networks: list[str]) -> None:
+    """ValueError unless ``uri`` is a camera URL this server may open (blocking: may resolve the host)."""
+    shown = _redact(uri)
+    if any(c.isspace() or ord(c) < 32 for c in uri):
+        raise ValueError(f"the URL {shown[:200]!r} holds spaces or control characters")
+    try:
+        parts = urlsplit(uri)
+        parts.port  # noqa: B018 - raises ValueError on a bad port
+    except ValueError as e:
+        raise ValueError(f"not a usable URL ({e}): {shown[:200]!r}") from None
+    if parts.scheme.lower() not in URL_SCHEMES:
+        raise ValueError(f"a url source needs an rtsp://, rtsps://, http:// or https:// URL (what a camera "
+                         f"serves), not {parts.scheme + '://' if parts.scheme else 'no scheme'}")
+    host = parts.hostname
+    if not host:
+        raise ValueError(f"the URL {shown[:200]!r} names no host")
+    if any(k.lower() in ("listen", "listen_timeout") for k, _ in parse_qsl(parts.query, keep_blank_values=True)):
+        raise ValueError("a source connects to a camera; it may not listen (drop the 'listen' option)")
+    try:
+        literal = ipaddress.ip_address(host)
+    except ValueError:
+        literal = None
+    if literal is not None and (literal.is_unspecified or literal.is_multicast):
+        raise ValueError(f"{host} is not a camera's address (unspecified or multicast)")
+    if not networks:
+        return
+    names = {n.strip().lower() for n in networks}
+    if host.lower() in names:
+        return
+    nets = []
+    for n in names:
+        try:
+            nets.append(ipaddress.ip_network(n, strict=False))
+        except ValueError:
+            pass  # a host name
+    if literal is not None:
+        addresses = [literal]
+    else:
+        try:
+            addresses = {ipaddress.ip_address(info[4][0].split("%")[0])
+                         for info in socket.getaddrinfo(host, parts.port or 0, proto=socket.IPPROTO_TCP)}
+        except (OSError, UnicodeError) as e:
+            raise ValueError(f"cannot resolve {host} ({e})") from None
+    if not addresses or not all(any(a in net for net in nets) for a in addresses):
+        raise ValueError(f"{host} is not among the hosts and networks this server's sources may reach "
+                         f"(GESTURE_SOURCE_NETWORKS)")
+
+
+def resolve_source_file(uri: str, roots: list[Path]) -> tuple[Path, str]:
+    """(the file, its path relative to its source folder) for a file source. The same refusal for a
+    file that is missing and one outside the folders: a client learns nothing about the rest of the disk."""
+    resolved = []
+    for r in roots:
+        try:
+            resolved.append(Path(r).expanduser().resolve())
+        except (OSError, RuntimeError, ValueError):
+            pass
+    refusal = ValueError(f"no video file {uri[:200]!r} in the folders file sources may read: put it under "
+                         f"DATA_DIR/media (a relative path is looked up there) or add its folder to "
+                         f"GESTURE_SOURCE_ROOTS")
+    if "\x00" in uri:
+        raise refusal
+    given = Path(uri).expanduser()
+    candidates = [given] if given.is_absolute() else [r / given for r in resolved]
+    for c in candidates:
+        try:
+            real = c.resolve()
+            inside = next((r for r in resolved if r in real.parents), None)
+            if inside is not None and real.is_file():
+                return real, str(real.relative_to(inside))
+        except (OSError, RuntimeError, ValueError):  # a loop of links, a name too long
+            continue
+    raise refusal
+
+
 class Viewer:
     """One viewer socket of a source. Its slot holds the messages of one frame (``[ready?, frame?,
     result]``); newest frame wins, but a replaced frame's events and ``ready`` messages are kept."""
@@ -123,11 +214,14 @@ class SourceRunner:
     exponential backoff) feeding a latest-frame-wins slot, and a task that processes and broadcasts."""
 
     def __init__(self, service: StreamService, source_id: str, spec: SourceCreate, config: StreamConfig,
-                 undistorter: Undistorter | None = None, resize: tuple[int, int] | None = None) -> None:
+                 undistorter: Undistorter | None = None, resize: tuple[int, int] | None = None,
+                 open_spec: int | str | None = None, shown_uri: str | None = None) -> None:
         self.service = service
         self.id = source_id
         self.spec = spec
-        self.name = spec.name or f"{spec.kind} {_redact(spec.uri)}"
+        self.open_spec = open_spec if open_spec is not None else spec.uri  # what the reader opens
+        self.shown_uri = shown_uri if shown_uri is not None else _redact(spec.uri)  # what clients see
+        self.name = spec.name or f"{spec.kind} {self.shown_uri}"
         self.created_at = time.time()
         self.resize = resize  # shrink frames early, to fit the pose model's processing size
         self.processor = FrameProcessor(service, config, undistorter=undistorter, origin=f"source:{source_id}")
@@ -147,6 +241,7 @@ class SourceRunner:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._task: asyncio.Task | None = None
+        self._reader_process: ReaderProcess | None = None
 
     # -- lifecycle --------------------------------------------------------------------------------
     def start(self) -> None:
@@ -160,6 +255,9 @@ class SourceRunner:
         if self._stop.is_set():
             return
         self._stop.set()
+        reader = self._reader_process
+        if reader is not None:
+            reader.kill()  # the reader thread sees the pipe close and ends
         if self.state not in ("failed",):
             self.state = "stopped"
         self.slot.close()
@@ -177,7 +275,7 @@ class SourceRunner:
         fps = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 and times[-1] > times[0] else 0.0
         ref = self.processor.gesture
         return SourceInfo(
-            id=self.id, name=self.name, kind=self.spec.kind, uri=_redact(self.spec.uri), loop=self.spec.loop,
+            id=self.id, name=self.name, kind=self.spec.kind, uri=self.shown_uri, loop=self.spec.loop,
             fisheye=self.spec.fisheye is not None, state=self.state, error=self.error, fps=round(fps, 2),
             input_fps=self.input_fps, width=self.width, height=self.height, frames=self.frames,
             dropped=self.slot.dropped, retries=self.retries,
@@ -186,9 +284,6 @@ class SourceRunner:
             viewers=len(self.viewers), model=ref.model_id if ref else None, created_at=self.created_at)
 
     # -- reader thread ----------------------------------------------------------------------------
-    def _open_spec(self) -> int | str:
-        return int(self.spec.uri) if self.spec.kind == "webcam" else self.spec.uri
-
     def _hand_over(self, item: WorkItem) -> bool:
         try:
             self._loop.call_soon_threadsafe(self.slot.put, item)
@@ -199,7 +294,7 @@ class SourceRunner:
 
     def _wait_retry(self, error: BaseException | str) -> bool:
         """Record a failure and sleep the backoff; False if the source should give up now."""
-        self.error = str(error) or type(error).__name__
+        self.error = (str(error) or type(error).__name__).replace(str(self.open_spec), self.shown_uri)
         if self.spec.kind == "file" and self.retries >= 3:  # a file gets a few tries, then fails
             self.state = "failed"
             return False
@@ -211,26 +306,28 @@ class SourceRunner:
         return not self._stop.wait(delay)
 
     def _reader(self) -> None:
-        from gesturelets.inference.sources import open_source
-
+        timeout = float(self.service.settings.source_open_timeout_s)
         while not self._stop.is_set():
             self.state = "connecting"
+            reader = ReaderProcess(self.open_spec, self.resize, timeout, name=f"gesturelets-source-{self.id}")
+            self._reader_process = reader
+            n = 0
             try:
-                source = open_source(self._open_spec(), resize=self.resize)
-            except Exception as e:  # noqa: BLE001 - SourceError, or the capture backend's own
-                if not self._wait_retry(e):
+                if self._stop.is_set():
                     return
-                continue
-            ended_normally = False
-            try:
-                with source:
-                    fps = float(getattr(source, "fps", 0) or 0)
-                    self.input_fps = round(fps, 3) if fps > 0 else None
-                    pace = self.spec.kind == "file"
-                    period = 1.0 / fps if fps > 0 else 1.0 / 30.0
-                    t0 = time.monotonic()
-                    n = 0
-                    for frame in source:
+                try:
+                    # the capture's own open timeout is 10 s; give the process that and its start-up
+                    fps = reader.open(timeout + 10.0)
+                except Exception as e:  # noqa: BLE001 - cannot open, timed out, reader gone
+                    if self._stop.is_set() or not self._wait_retry(e):
+                        return
+                    continue
+                self.input_fps = round(fps, 3) if fps > 0 else None
+                pace = self.spec.kind == "file"
+                period = 1.0 / fps if fps > 0 else 1.0 / 30.0
+                t0 = time.monotonic()
+                try:
+                    for index, ts, scale, image in reader.frames():
                         if self._stop.is_set():
                             return
                         if pace:
@@ -240,8 +337,6 @@ class SourceRunner:
                             elif delay < -1.0:  # far behind (slow disk): do not burst to catch up
                                 t0 = time.monotonic() - n * period
                         n += 1
-                        image = frame.image
-                        scale = tuple(getattr(frame, "scale", None) or (1.0, 1.0))
                         self.width = round(image.shape[1] * scale[0])
                         self.height = round(image.shape[0] * scale[1])
                         if self.state != "running":
@@ -249,26 +344,26 @@ class SourceRunner:
                             self.error = None if self.retries == 0 else self.error
                         self.retries = 0
                         self.next_retry_at = None
-                        ts = getattr(frame, "timestamp", None)
-                        if not self._hand_over(WorkItem("decoded", int(frame.index), ts, time.perf_counter(),
-                                                        image, scale)):
+                        if not self._hand_over(WorkItem("decoded", int(index), ts, time.perf_counter(), image,
+                                                        tuple(scale))):
                             return
-                    ended_normally = True
-            except Exception as e:  # noqa: BLE001 - a camera that fails mid-stream
-                if self._stop.is_set() or not self._wait_retry(e):
-                    return
-                continue
-            if ended_normally:
-                if self.spec.kind == "file":
-                    if self.spec.loop and n > 0:
-                        continue
-                    self.state = "stopped" if n > 0 else "failed"
-                    if n == 0:
-                        self.error = "the file has no frames"
-                    return
-                # a camera or a network stream that ends is a failure: reconnect
-                if not self._wait_retry("the stream ended"):
-                    return
+                except Exception as e:  # noqa: BLE001 - a camera that fails mid-stream, or stalls
+                    if self._stop.is_set() or not self._wait_retry(e):
+                        return
+                    continue
+            finally:
+                reader.close()
+                self._reader_process = None
+            if self.spec.kind == "file":
+                if self.spec.loop and n > 0:
+                    continue
+                self.state = "stopped" if n > 0 else "failed"
+                if n == 0:
+                    self.error = "the file has no frames"
+                return
+            # a camera or a network stream that ends is a failure: reconnect
+            if not self._wait_retry("the stream ended"):
+                return
 
     # -- processing task --------------------------------------------------------------------------
     async def _process_loop(self) -> None:
@@ -380,8 +475,10 @@ class SourceManager:
     async def create(self, spec: SourceCreate) -> SourceRunner:
         """Validate and start a source; ValueError (400) or TooManySources (409) with a message a person
         can act on."""
-        from pathlib import Path
-
+        settings = self.service.settings
+        loop = asyncio.get_running_loop()
+        open_spec: int | str = spec.uri
+        shown_uri = _redact(spec.uri)
         if len(self.sources) >= MAX_SOURCES:
             raise TooManySources(f"{len(self.sources)} sources are open, the most this server runs at once; "
                                  f"delete one first (DELETE /api/sources/{{id}})")
@@ -390,29 +487,25 @@ class SourceManager:
                 index = int(spec.uri)
             except ValueError:
                 raise ValueError(f"a webcam uri is a device index such as '0', not {spec.uri!r}") from None
-            if index < 0:
-                raise ValueError("a webcam index is 0 or more")
+            if not 0 <= index < 1000:
+                raise ValueError("a webcam index is a small number: 0 for the first camera")
+            open_spec = index
         elif spec.kind == "url":
-            if not spec.uri.lower().startswith(("rtsp://", "rtsps://", "http://", "https://", "rtmp://",
-                                                "udp://", "tcp://")):
-                raise ValueError(f"a url source needs an rtsp://, http(s):// (MJPEG/HLS), rtmp:// or udp:// "
-                                 f"URL, not {_redact(spec.uri)!r}")
+            await loop.run_in_executor(None, check_source_url, spec.uri, list(settings.source_networks))
         else:
-            path = Path(spec.uri).expanduser()
-            if not path.is_file():
-                raise ValueError(f"no video file at {spec.uri!r} on the server")
+            path, shown_uri = resolve_source_file(spec.uri, list(settings.source_dirs))
+            open_spec = str(path)
         undistorter = None
         if spec.fisheye is not None:
             from gesturelets.inference.fisheye import Undistorter
             undistorter = Undistorter(spec.fisheye)
         hello = HelloMessage(pose_model=spec.pose_model, gestures=spec.gestures,
                              min_probability=spec.min_probability)
-        loop = asyncio.get_running_loop()
         config, _ = await loop.run_in_executor(self.service.pool, self.service.resolve_config, hello, None)
         # resize early (the undistorter scales its calibration to whatever size it is given)
         resize = tuple(self.service.pose_model(config.pose_model).size)
         source_id = uuid.uuid4().hex[:12]
-        runner = SourceRunner(self.service, source_id, spec, config, undistorter, resize)
+        runner = SourceRunner(self.service, source_id, spec, config, undistorter, resize, open_spec, shown_uri)
         self.sources[source_id] = runner
         runner.start()
         return runner
