@@ -4,12 +4,16 @@ FastAPI's ``UploadFile`` spools the whole body before the endpoint runs; here th
 arrives (python-multipart's push parser), the file part goes into a temporary file under
 ``data_dir/tmp`` and the upload is refused the moment it passes ``max_upload_bytes`` (413). A body
 that ends before the closing boundary is a truncated upload (400). Any error removes the file.
+
+The file keeps two names: the one the user gave (any script: ``видео.mp4``; what the dashboard shows)
+and a safe ASCII one for the disk.
 """
 from __future__ import annotations
 
 import os
 import re
 import tempfile
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -19,15 +23,19 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import ClientDisconnect
 
 FORM_OVERHEAD = 64 * 1024  # boundary lines and part headers on top of the file itself
+MAX_BOUNDARY = 70  # RFC 2046
+MAX_PART_HEADER_BYTES = 8 * 1024
+MAX_DISPLAY_NAME = 200
 
 
 @dataclass
 class Upload:
     path: Path
-    filename: str
+    filename: str  # safe for the disk (ASCII)
     content_type: str
     size: int
     kind: str  # what ``accept`` returned
+    display_name: str = ""  # as the user named it
 
     def discard(self) -> None:
         try:
@@ -40,6 +48,21 @@ def safe_filename(name: str) -> str:
     name = name.replace("\\", "/").rsplit("/", 1)[-1]
     name = re.sub(r"[^A-Za-z0-9._ -]+", "_", name).strip(" .")
     return (name or "upload")[:120]
+
+
+def display_filename(name: str) -> str:
+    """The user's file name as it may be shown: its last path part, NFC, without control characters."""
+    name = unicodedata.normalize("NFC", name.replace("\\", "/").rsplit("/", 1)[-1])
+    name = "".join(c for c in name if not unicodedata.category(c).startswith("C")).strip(" .")
+    return (name or "upload")[:MAX_DISPLAY_NAME]
+
+
+def _decode_name(raw: bytes) -> str:
+    """Browsers and curl send a file name as raw UTF-8 bytes; anything else is taken as Latin-1."""
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
 
 
 def multipart_body_schema(description: str) -> dict:
@@ -63,32 +86,44 @@ async def receive_upload(request: Request, tmp_dir: Path, max_bytes: int,
     boundary = params.get(b"boundary")
     if not boundary:
         raise HTTPException(400, "multipart/form-data without a boundary parameter; let the HTTP client build the form")
+    if len(boundary) > MAX_BOUNDARY:
+        raise HTTPException(400, f"multipart boundary of {len(boundary)} characters; at most {MAX_BOUNDARY} are "
+                                 f"allowed (RFC 2046); let the HTTP client build the form")
     limit_text = f"the upload limit is {max_bytes} bytes ({max_bytes / 2 ** 20:.1f} MiB, GESTURE_MAX_UPLOAD_BYTES)"
     length = request.headers.get("content-length")
     if length is not None and length.isdigit() and int(length) > max_bytes + FORM_OVERHEAD:
         raise HTTPException(413, f"file too large: {int(length)} bytes; {limit_text}")
 
-    state = {"headers": {}, "field": b"", "value": b"", "file": None, "done": False, "size": 0,
-             "filename": None, "ctype": "", "kind": None, "in_file": False, "found": False, "other": 0}
+    state = {"headers": {}, "field": b"", "value": b"", "file": None, "done": False, "size": 0, "header_bytes": 0,
+             "filename": None, "display": "", "ctype": "", "kind": None, "in_file": False, "found": False,
+             "other": 0}
     tmp_dir.mkdir(parents=True, exist_ok=True)
 
     def on_part_begin() -> None:
         state["headers"] = {}
         state["field"] = state["value"] = b""
         state["in_file"] = False
+        state["header_bytes"] = 0
+
+    def count_header(n: int) -> None:
+        state["header_bytes"] += n
+        if state["header_bytes"] > MAX_PART_HEADER_BYTES:
+            raise HTTPException(400, f"a form part's headers are longer than {MAX_PART_HEADER_BYTES} bytes")
 
     def on_header_field(data: bytes, start: int, end: int) -> None:
+        count_header(end - start)
         state["field"] += data[start:end]
 
     def on_header_value(data: bytes, start: int, end: int) -> None:
+        count_header(end - start)
         state["value"] += data[start:end]
 
     def on_header_end() -> None:
-        state["headers"][state["field"].decode("latin-1").lower()] = state["value"].decode("utf-8", "replace")
+        state["headers"][state["field"].decode("latin-1").lower()] = state["value"]  # raw bytes
         state["field"] = state["value"] = b""
 
     def on_headers_finished() -> None:
-        disp, dparams = parse_options_header(state["headers"].get("content-disposition", ""))
+        disp, dparams = parse_options_header(state["headers"].get("content-disposition", b""))
         name = dparams.get(b"name", b"").decode("utf-8", "replace")
         fname = dparams.get(b"filename")
         if name != field:
@@ -97,14 +132,15 @@ async def receive_upload(request: Request, tmp_dir: Path, max_bytes: int,
             raise HTTPException(400, f"send one file per upload (the form has several {field!r} fields)")
         if fname is None:
             raise HTTPException(400, f"the {field!r} field must be a file (with a filename), not a text value")
-        filename = safe_filename(fname.decode("utf-8", "replace"))
-        content_type = state["headers"].get("content-type", "application/octet-stream")
+        display = display_filename(_decode_name(fname))
+        filename = safe_filename(display)
+        content_type = state["headers"].get("content-type", b"application/octet-stream").decode("latin-1")
         kind = accept(filename, content_type)
         if kind is None:
-            raise HTTPException(415, f"unsupported file {filename!r} ({content_type}); {accepted_text}")
+            raise HTTPException(415, f"unsupported file {display!r} ({content_type}); {accepted_text}")
         fd, path = tempfile.mkstemp(prefix="upload-", dir=tmp_dir)
-        state.update(file=os.fdopen(fd, "wb"), path=Path(path), filename=filename, ctype=content_type, kind=kind,
-                     in_file=True, found=True)
+        state.update(file=os.fdopen(fd, "wb"), path=Path(path), filename=filename, display=display,
+                     ctype=content_type, kind=kind, in_file=True, found=True)
 
     def on_part_data(data: bytes, start: int, end: int) -> None:
         n = end - start
@@ -157,7 +193,7 @@ async def receive_upload(request: Request, tmp_dir: Path, max_bytes: int,
         if not state["found"]:
             raise HTTPException(400, f"the form has no file field named {field!r}")
         return Upload(path=state["path"], filename=state["filename"], content_type=state["ctype"],
-                      size=state["size"], kind=state["kind"])
+                      size=state["size"], kind=state["kind"], display_name=state["display"])
     except ClientDisconnect:
         cleanup()
         raise HTTPException(400, "upload truncated: the client disconnected before the end of the body")
