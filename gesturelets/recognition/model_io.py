@@ -19,6 +19,7 @@ import shutil
 import tempfile
 import time
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,6 +38,11 @@ MODEL_JSON = "model.json"
 ARRAYS = "arrays.npz"
 MAX_ARCHIVE_BYTES = 256 * 1024 * 1024
 _ARRAY_NAMES = ("centres", "rms", "W", "b", "V", "c", "thresholds", "Wr", "br")
+#: widest descriptor any parameters give (the paper's 3D one with angles is a few hundred), and the most
+#: posture words: bounds for the size check that runs before any array is read
+_MAX_FEATURES = 1024
+_MAX_POSTURE_WORDS = 2000
+_NPY_SLACK = 4096  # an .npy member's header (and zip padding) on top of its numbers
 
 
 class ModelFormatError(ValueError):
@@ -142,6 +148,8 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
         doc = json.loads(mj.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         _fail(mj, f"not valid JSON ({e})")
+    except RecursionError:
+        _fail(mj, "nested too deeply to be a model description")
     if not isinstance(doc, dict):
         _fail(mj, "must be a JSON object")
     if doc.get("format") != FORMAT:
@@ -166,6 +174,7 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
     npz = d / ARRAYS
     if not npz.is_file():
         _fail(d, f"{ARRAYS} missing")
+    _check_declared_arrays(npz, est, doc)
     try:
         with np.load(npz, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -253,6 +262,43 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
                         metrics=doc.get("metrics") or {}, created_at=float(doc.get("created_at") or 0.0))
 
 
+def _check_declared_arrays(npz: Path, est: BagOfGesturelets, doc: dict) -> None:
+    """Read only the .npy headers of ``arrays.npz`` and refuse the file unless every array is a plain
+    numeric array no larger than a model with ``doc``'s labels and ``est``'s codebook sizes can hold: a
+    small, highly compressed archive must not make the loader allocate gigabytes."""
+    state = doc.get("state") if isinstance(doc.get("state"), dict) else {}
+    lr = state.get("lr_classes")
+    classes = max(len(doc["labels"]) if isinstance(doc["labels"], list) else 0,
+                  len(lr) if isinstance(lr, list) else 0, 1)
+    posture = max(int(est.posture_words), _MAX_POSTURE_WORDS)  # the exact checks come after loading
+    words = int(est.codebook_size) + posture
+    most = {"centres": int(est.codebook_size) * _MAX_FEATURES, "posture_centres": posture * 3,
+            "W": classes * words, "V": classes * words, "Wr": classes * words, "extend": classes * 2, "rms": 64}
+    default = max(classes, 64)  # b, c, thresholds, br, and any other vector
+    try:
+        with zipfile.ZipFile(npz) as zf:
+            for info in zf.infolist():
+                name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                with zf.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                        np.lib.format.read_array_header_2_0
+                    shape, _, dtype = read(f)
+                if dtype.hasobject or dtype.kind not in "fiu" or len(shape) > 2:
+                    _fail(npz, f"cannot be read as numeric arrays (array {name!r} is {dtype}, shape {shape})")
+                count = int(np.prod(shape, dtype=object))
+                if count > most.get(name, default):
+                    _fail(npz, f"array {name!r}: shape {shape} is larger than a model of {classes} classes and "
+                               f"{words} words can have")
+                nbytes = count * dtype.itemsize
+                if info.file_size > nbytes + _NPY_SLACK:
+                    _fail(npz, f"array {name!r}: {info.file_size} bytes for a {shape} array")
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, zlib.error) as e:
+        if isinstance(e, ModelFormatError):
+            raise
+        _fail(npz, f"cannot be read as numeric arrays ({type(e).__name__}: {e})")
+
+
 def export_model_archive(directory: str | os.PathLike) -> bytes:
     """Zip a (validated) model folder's two files into bytes."""
     load_model(directory)
@@ -289,7 +335,7 @@ def import_model_archive(data: bytes, dest_dir: str | os.PathLike) -> GestureMod
             for n in (MODEL_JSON, ARRAYS):
                 try:
                     (tmp / n).write_bytes(zf.read(n))
-                except (zipfile.BadZipFile, OSError, RuntimeError) as e:
+                except (zipfile.BadZipFile, OSError, RuntimeError, zlib.error) as e:
                     raise ModelFormatError(f"model archive: cannot read {n} ({e})") from None
             load_model(tmp)  # validate completely before installing
             dest.mkdir(parents=True, exist_ok=True)
