@@ -1,18 +1,68 @@
 // Talking to the gesturelets service: REST with the Bearer token, uploads with progress,
 // WebSocket URLs, and readable error messages.
+//
+// The token lives in sessionStorage (this tab, until it is closed) and is only ever sent as a header
+// or as a WebSocket's first message, never in a URL. What the server said about it is `tokenState`:
+// "unknown" (not tried yet), "ok", "missing", "wrong" or "throttled"; every change fires
+// "token-state" on window (the shell shows the token prompt). While the server has called the token
+// wrong, requests are not sent again with it (each would count as another wrong try).
 
 const TOKEN_KEY = "gesturelets.token";
+let memoryToken = "";
+let tokenState = { state: "unknown", message: "", until: 0 };
+
+function moveOldToken() {  // an earlier dashboard kept the token in localStorage for ever
+  try {
+    const old = localStorage.getItem(TOKEN_KEY);
+    if (old !== null) {
+      localStorage.removeItem(TOKEN_KEY);
+      if (!sessionStorage.getItem(TOKEN_KEY)) sessionStorage.setItem(TOKEN_KEY, old);
+    }
+  } catch { /* storage disabled */ }
+}
+moveOldToken();
 
 export function getToken() {
-  try { return localStorage.getItem(TOKEN_KEY) || ""; } catch { return ""; }
+  try { return sessionStorage.getItem(TOKEN_KEY) || memoryToken; } catch { return memoryToken; }
 }
 
 export function setToken(token) {
+  memoryToken = token || "";
   try {
-    if (token) localStorage.setItem(TOKEN_KEY, token);
-    else localStorage.removeItem(TOKEN_KEY);
-  } catch { /* private mode: keep it for this page only */ }
+    if (token) sessionStorage.setItem(TOKEN_KEY, token);
+    else sessionStorage.removeItem(TOKEN_KEY);
+  } catch { /* storage disabled: keep it for this page only */ }
+  setTokenState("unknown", "");
   window.dispatchEvent(new CustomEvent("token-changed"));
+}
+
+export function getTokenState() { return tokenState; }
+
+function setTokenState(state, message, until = 0) {
+  if (tokenState.state === state && tokenState.message === message) return;
+  tokenState = { state, message, until };
+  window.dispatchEvent(new CustomEvent("token-state", { detail: tokenState }));
+}
+
+// What a 401/429 (or a WebSocket closed with 4401/4429) says about the token.
+export function reportTokenProblem(status, message, retryAfterS = 0) {
+  if (status === 429) setTokenState("throttled", message, Date.now() + 1000 * Math.max(1, retryAfterS || 1));
+  else if (status === 401) setTokenState(/wrong/i.test(message) && getToken() ? "wrong" : "missing", message);
+}
+
+function tokenAccepted() {
+  if (tokenState.state !== "ok") setTokenState("ok", "");
+}
+
+// A request that the server would refuse for the token anyway, answered here.
+function refusedLocally() {
+  const { state, message, until } = tokenState;
+  if (state === "wrong") return new ApiError(401, `${message || "wrong bearer token"} (HTTP 401)${statusHint(401)}`, message);
+  if (state === "throttled" && Date.now() < until) {
+    const wait = Math.ceil((until - Date.now()) / 1000);
+    return new ApiError(429, `too many wrong tokens: wait ${wait} s (HTTP 429)${statusHint(429)}`, message);
+  }
+  return null;
 }
 
 export class ApiError extends Error {
@@ -40,7 +90,7 @@ export function describeDetail(detail) {
 }
 
 function statusHint(status) {
-  if (status === 401 || status === 403) return " — check the API token in the header";
+  if (status === 401 || status === 403 || status === 429) return " — check the API token in the header";
   return "";
 }
 
@@ -63,6 +113,8 @@ async function errorFrom(resp) {
 }
 
 export async function api(method, path, body, { signal, raw = false } = {}) {
+  const early = refusedLocally();
+  if (early) throw early;
   const opts = { method, headers: authHeaders(), signal };
   if (body instanceof FormData || body instanceof Blob) {
     opts.body = body;
@@ -77,7 +129,14 @@ export async function api(method, path, body, { signal, raw = false } = {}) {
     if (e.name === "AbortError") throw e;
     throw new ApiError(0, `cannot reach the server (${e.message || "network error"})`);
   }
-  if (!resp.ok) throw await errorFrom(resp);
+  if (!resp.ok) {
+    const err = await errorFrom(resp);
+    if (resp.status === 401 || resp.status === 429) {
+      reportTokenProblem(resp.status, describeDetail(err.detail), Number(resp.headers.get("retry-after")) || 0);
+    }
+    throw err;
+  }
+  if (path.startsWith("/api/")) tokenAccepted();
   if (raw) return resp;
   if (resp.status === 204) return null;
   const type = resp.headers.get("content-type") || "";
@@ -100,6 +159,8 @@ export function asList(data, key) {
 // Multipart upload through XHR so that the upload progress can be shown.
 export function uploadFile(path, file, { field = "file", onProgress, signal } = {}) {
   return new Promise((resolve, reject) => {
+    const early = refusedLocally();
+    if (early) { reject(early); return; }
     const xhr = new XMLHttpRequest();
     xhr.open("POST", path);
     const t = getToken();
@@ -108,9 +169,12 @@ export function uploadFile(path, file, { field = "file", onProgress, signal } = 
     xhr.onload = () => {
       let data = null;
       try { data = JSON.parse(xhr.responseText); } catch { /* not JSON */ }
-      if (xhr.status >= 200 && xhr.status < 300) resolve(data);
+      if (xhr.status >= 200 && xhr.status < 300) { tokenAccepted(); resolve(data); }
       else {
         const msg = describeDetail(data && data.detail) || xhr.statusText || "upload failed";
+        if (xhr.status === 401 || xhr.status === 429) {
+          reportTokenProblem(xhr.status, msg, Number(xhr.getResponseHeader("retry-after")) || 0);
+        }
         reject(new ApiError(xhr.status, `${msg} (HTTP ${xhr.status})${statusHint(xhr.status)}`, data && data.detail));
       }
     };
@@ -123,11 +187,22 @@ export function uploadFile(path, file, { field = "file", onProgress, signal } = 
   });
 }
 
+// A WebSocket URL of this server; the token goes in the socket's first message (LiveSocket sends
+// `authMessage()`), never in the URL (URLs end up in logs).
 export function wsUrl(path) {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  return `${proto}//${location.host}${path}`;
+}
+
+export function authMessage() {
   const t = getToken();
-  const sep = path.includes("?") ? "&" : "?";
-  return `${proto}//${location.host}${path}${t ? `${sep}token=${encodeURIComponent(t)}` : ""}`;
+  return t ? JSON.stringify({ type: "auth", token: t }) : null;
+}
+
+// A link a <video> element can play: signed by the server, expiring, and without the token in it.
+export async function mediaUrl(linkPath) {
+  const { url } = await get(linkPath);
+  return url;
 }
 
 // Downloads a protected file (Bearer header) and hands it to the browser as a download.

@@ -1,5 +1,5 @@
-// The dashboard shell: header (token, server status), hash routing between the pages.
-import { get, getToken, setToken } from "./api.js";
+// The dashboard shell: header (token, server status), the token prompt, hash routing between the pages.
+import { get, getToken, getTokenState, setToken } from "./api.js";
 import { h } from "./ui.js";
 
 const PAGES = {
@@ -63,6 +63,33 @@ tokenInput.value = getToken();
 tokenInput.addEventListener("change", () => { setToken(tokenInput.value.trim()); checkServer(); });
 document.getElementById("token-form").addEventListener("submit", (e) => { e.preventDefault(); tokenInput.blur(); });
 
+// The token prompt: shown when the server has said the token is missing, wrong, or tried too often.
+const prompt = document.getElementById("token-prompt");
+const promptInput = document.getElementById("token-prompt-input");
+const PROMPTS = {
+  missing: ["This server needs its API token", "Enter its GESTURE_API_TOKEN; this tab keeps it until it is closed."],
+  wrong: ["The API token is wrong", "The server refused it; enter its GESTURE_API_TOKEN."],
+  throttled: ["Too many wrong tokens", ""],
+};
+function showTokenState({ state, message }) {
+  const text = PROMPTS[state];
+  prompt.hidden = !text;
+  prompt.className = `token-prompt ${state}`;
+  if (!text) return;
+  document.getElementById("token-prompt-title").textContent = text[0];
+  document.getElementById("token-prompt-msg").textContent = state === "throttled" ? message : text[1];
+}
+window.addEventListener("token-state", (e) => showTokenState(e.detail));
+document.getElementById("token-prompt-form").addEventListener("submit", async (e) => {
+  e.preventDefault();
+  const value = promptInput.value.trim();
+  if (!value) return;
+  promptInput.value = "";
+  setToken(value);
+  tokenInput.value = value;
+  if (await checkServer()) { currentPage = null; update = null; route(); }  // load the page with it
+});
+
 const statusBox = document.getElementById("server-status");
 async function checkServer() {
   const text = statusBox.querySelector(".text");
@@ -74,10 +101,14 @@ async function checkServer() {
     text.textContent = `${info.name || "server"} ${info.version || ""}`.trim() + (typeof model === "string" && model ? ` · model ${model}` : "")
       + (needToken ? " · enter the API token to make changes" : "");
     statusBox.title = JSON.stringify(info, null, 1).slice(0, 600);
+    return true;
   } catch (e) {
-    statusBox.className = "server down";
-    text.textContent = e.status === 0 ? "server unreachable" : `server: ${e.message}`;
+    const tokenProblem = e.status === 401 || e.status === 429;
+    statusBox.className = `server ${tokenProblem ? "warn" : "down"}`;
+    text.textContent = e.status === 0 ? "server unreachable"
+      : tokenProblem ? (getTokenState().state === "wrong" ? "wrong API token" : "API token needed") : `server: ${e.message}`;
     statusBox.title = e.message;
+    return false;
   }
 }
 window.addEventListener("token-changed", () => { if (tokenInput.value !== getToken()) tokenInput.value = getToken(); });

@@ -1,4 +1,7 @@
-// A WebSocket that reconnects by itself with backoff and reports what it is doing.
+// A WebSocket that reconnects by itself with backoff and reports what it is doing. Its first message
+// is the token ({"type": "auth"}), so the token never goes into a URL.
+import { authMessage, reportTokenProblem } from "./api.js";
+
 export class LiveSocket {
   constructor(urlFn, { onOpen, onMessage, onStatus, binaryType = "blob" } = {}) {
     this.urlFn = urlFn;
@@ -28,6 +31,8 @@ export class LiveSocket {
     this.ws = ws;
     let reason = "";
     ws.onopen = () => {
+      const auth = authMessage();
+      if (auth) ws.send(auth);
       const again = this.everOpened;
       this.everOpened = true;
       this.attempt = 0;
@@ -50,7 +55,8 @@ export class LiveSocket {
       if (this.closed) return;
       const why = reason || ev.reason || (ev.code === 1006 ? "connection lost" : `closed (code ${ev.code})`);
       // Policy/auth refusals do not get better by retrying quickly.
-      if (ev.code === 1008 || ev.code === 4001 || ev.code === 4003 || ev.code === 4401 || ev.code === 4403) {
+      if (ev.code === 1008 || ev.code === 4001 || ev.code === 4003 || ev.code === 4401 || ev.code === 4403 || ev.code === 4429) {
+        if (ev.code === 4401 || ev.code === 4429) reportTokenProblem(ev.code === 4429 ? 429 : 401, why);
         this.onStatus("refused", { reason: `${why} — check the API token in the header`, code: ev.code });
         this.#retry(why, 10000);
         return;

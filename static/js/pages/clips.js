@@ -1,13 +1,13 @@
 // Clips: drag-and-drop upload with progress, the list with extraction state, a player with skeletons.
-import { asList, del, get, uploadFile } from "../api.js";
+import { asList, del, get, mediaUrl, uploadFile } from "../api.js";
 import { Player } from "../player.js";
 import { badge, clear, errorSlot, fileSize, fmtDate, h, progressBar, toast } from "../ui.js";
 
 export const title = "Clips";
 
-// Reading endpoints need no token (only mutating ones do), so the token never ends up in a URL here.
+// A <video> element cannot send the token: it plays a signed, expiring link the server hands out.
 export function videoUrl(id) {
-  return `/api/clips/${encodeURIComponent(id)}/video`;
+  return mediaUrl(`/api/clips/${encodeURIComponent(id)}/video-link`);
 }
 
 export async function loadClipData(id) {
@@ -169,7 +169,9 @@ export async function mount(root, params) {
     try {
       const seq = await get(`/api/clips/${encodeURIComponent(selectedId)}/skeletons`);
       if (stale()) return;
-      player = new Player({ clip, seq, videoUrl: videoUrl(clip.id) });
+      const src = clip.has_video ? await videoUrl(clip.id).catch(() => null) : null;
+      if (stale()) return;
+      player = new Player({ clip, seq, videoUrl: src });
       // the clip's labels next to the track ids
       player.labelsAt = (f) => {
         const out = {};

@@ -67,7 +67,8 @@ export async function mount(root, params) {
   for (const t of clip.tracks || []) if (!trackRange[t.id] && t.end !== undefined) trackRange[t.id] = [t.start, t.end];
   let activeTrack = trackIds.length ? trackIds[0] : 0;
 
-  const player = new Player({ clip, seq, videoUrl: videoUrl(clip.id), onFrame: () => updatePlayhead() });
+  const src = clip.has_video ? await videoUrl(clip.id).catch(() => null) : null;
+  const player = new Player({ clip, seq, videoUrl: src, onFrame: () => updatePlayhead() });
   const N = player.frames;
   player.labelsAt = (f) => {
     const out = {};
