@@ -12,7 +12,9 @@ and do NOT import them (an imported fixture is a second definition: a second, pe
         ws = live_server.ws_url("/ws/jobs")                # ws://127.0.0.1:PORT/ws/jobs?token=...
 
 ``live_server`` is session-scoped (one server for the whole run, temp GESTURE_DATA_DIR, token
-``live_server.token``, upload limit 8 MiB, import root ``live_server.import_dir``).
+``live_server.token``, upload limit 8 MiB, import root ``live_server.import_dir``, file sources may
+read tests/fixtures). Every endpoint but /healthz needs the token: ``live_server.client()`` sends it,
+``client(auth=False)`` does not.
 ``server_factory(**env)`` starts extra servers (own data dir unless ``data_dir=`` is given) and stops
 them at the end of the test; ``srv.stop()`` / ``srv.kill()`` end one early (e.g. restart tests).
 The server runs as a subprocess (``python -m gesturelets.app.cli serve``); its log is ``srv.log_path``.
@@ -33,6 +35,7 @@ import pytest
 
 TOKEN = "test-token-0123456789"
 START_TIMEOUT_S = 90.0
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
 
 
 def free_port() -> int:
@@ -139,7 +142,7 @@ def _descendants(pid: int) -> list[tuple[int, bytes]]:
     return out
 
 
-def start_server(data_dir: Path, token: str | None = TOKEN, **env: str) -> LiveServer:
+def start_server(data_dir: Path, token: str | None = TOKEN, log_level: str = "warning", **env: str) -> LiveServer:
     data_dir = Path(data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
     import_dir = data_dir / "import"
@@ -153,7 +156,7 @@ def start_server(data_dir: Path, token: str | None = TOKEN, **env: str) -> LiveS
     log_path = data_dir.parent / f"{data_dir.name}-server-{port}.log"
     log = open(log_path, "ab")
     proc = subprocess.Popen([sys.executable, "-m", "gesturelets.app.cli", "serve", "--host", "127.0.0.1",
-                             "--port", str(port), "--log-level", "warning"], env=full_env, stdout=log,
+                             "--port", str(port), "--log-level", log_level], env=full_env, stdout=log,
                             stderr=subprocess.STDOUT, start_new_session=True)
     log.close()
     srv = LiveServer(base_url=f"http://127.0.0.1:{port}", token=token, data_dir=data_dir, import_dir=import_dir,
@@ -176,7 +179,7 @@ def start_server(data_dir: Path, token: str | None = TOKEN, **env: str) -> LiveS
 @pytest.fixture(scope="session")
 def live_server(tmp_path_factory):
     srv = start_server(tmp_path_factory.mktemp("service") / "data",
-                       GESTURE_CORS_ORIGINS="http://dashboard.test,http://tablet.test")
+                       GESTURE_CORS_ORIGINS="http://dashboard.test,http://tablet.test", GESTURE_SOURCE_ROOTS=str(FIXTURES))
     yield srv
     srv.stop()
 
@@ -185,8 +188,9 @@ def live_server(tmp_path_factory):
 def server_factory(tmp_path):
     servers: list[LiveServer] = []
 
-    def make(data_dir: Path | None = None, token: str | None = TOKEN, **env: str) -> LiveServer:
-        srv = start_server(data_dir or tmp_path / f"data{len(servers)}", token=token, **env)
+    def make(data_dir: Path | None = None, token: str | None = TOKEN, log_level: str = "warning",
+             **env: str) -> LiveServer:
+        srv = start_server(data_dir or tmp_path / f"data{len(servers)}", token=token, log_level=log_level, **env)
         servers.append(srv)
         return srv
     yield make

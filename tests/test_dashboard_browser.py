@@ -52,7 +52,7 @@ def browser(playwright):
 def server(tmp_path_factory):
     """The real service (the service helper's start_server), with its own data folder for this module."""
     from service_fixtures import start_server
-    srv = start_server(tmp_path_factory.mktemp("dashboard") / "data")
+    srv = start_server(tmp_path_factory.mktemp("dashboard") / "data", GESTURE_SOURCE_ROOTS=str(FIXTURES))
     yield srv
     srv.stop()
 
@@ -60,11 +60,13 @@ def server(tmp_path_factory):
 @pytest.fixture
 def page(browser, server):
     ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
-    ctx.add_init_script(f"localStorage.setItem('gesturelets.token', {json.dumps(server.token)})")
+    ctx.add_init_script(f"sessionStorage.setItem('gesturelets.token', {json.dumps(server.token)})")
     ctx.set_default_timeout(15000)
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(f"page error: {e}"))
+    # the dashboard must live within its Content-Security-Policy (Chromium reports a violation on the console)
+    pg.on("console", lambda m: errors.append(f"CSP: {m.text}") if "Content Security Policy" in m.text else None)
     pg.server = server
     pg.goto_hash = lambda h: pg.goto(f"{server.base_url}/#/{h}")
     yield pg
@@ -440,7 +442,7 @@ def test_browser_webcam_streams_through_ws_stream(webcam_browser, server):
     """The browser's own camera goes through /ws/stream: frames out, results back, counters move."""
     from playwright.sync_api import expect
     ctx = webcam_browser.new_context(viewport=VIEWPORT, permissions=["camera"])
-    ctx.add_init_script(f"localStorage.setItem('gesturelets.token', {json.dumps(server.token)})")
+    ctx.add_init_script(f"sessionStorage.setItem('gesturelets.token', {json.dumps(server.token)})")
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
@@ -469,7 +471,7 @@ def test_lost_stream_reconnects_by_itself_and_says_so(webcam_browser, tmp_path, 
     import service_fixtures
     srv = service_fixtures.start_server(tmp_path / "data")
     ctx = webcam_browser.new_context(viewport=VIEWPORT, permissions=["camera"])
-    ctx.add_init_script(f"localStorage.setItem('gesturelets.token', {json.dumps(srv.token)})")
+    ctx.add_init_script(f"sessionStorage.setItem('gesturelets.token', {json.dumps(srv.token)})")
     pg = ctx.new_page()
     again = None
     try:

@@ -93,6 +93,14 @@ def _wait_for(client, script: str, timeout: float = 30.0):
         time.sleep(0.25)
 
 
+def _open(client, server, route: str) -> None:
+    """Open a page with the server's token in this tab's sessionStorage (where the dashboard keeps it)."""
+    client.navigate(f"{server.base_url}/#/healthz-blank")
+    client.execute_script("sessionStorage.setItem('gesturelets.token', arguments[0])", script_args=[server.token])
+    client.navigate(f"{server.base_url}/#/{route}")
+    client.refresh()  # the hash alone does not reload the shell, which reads the token at start
+
+
 def _shot(client, name: str) -> None:
     SCREENS.mkdir(parents=True, exist_ok=True)
     (SCREENS / f"{name}.png").write_bytes(client.screenshot(format="binary"))
@@ -103,7 +111,7 @@ def _shot(client, name: str) -> None:
     ("evaluation", "Run an evaluation"), ("models", "Gesture models"),
 ])
 def test_every_page_renders_in_firefox(firefox, server, route, expected):
-    firefox.navigate(f"{server.base_url}/#/{route}")
+    _open(firefox, server, route)
     text = _wait_for(firefox, f"""const m = document.querySelector('main');
         return m && m.innerText.includes({expected!r}) ? m.innerText : null;""")
     assert text, f"the {route} page did not render in Firefox"
@@ -111,7 +119,7 @@ def test_every_page_renders_in_firefox(firefox, server, route, expected):
 
 
 def test_labelling_draws_skeletons_over_the_video_in_firefox(firefox, server):
-    firefox.navigate(f"{server.base_url}/#/label/{server.clip_id}")
+    _open(firefox, server, f"label/{server.clip_id}")
     lanes = _wait_for(firefox, "return document.querySelectorAll('.lane, [class*=lane]').length")
     assert lanes, "no track lanes on the Labelling page"
     # pixels in the colour of track 0 on the overlay canvas: the skeleton is drawn over the video

@@ -48,9 +48,11 @@ def tmp_files(srv) -> list[Path]:
 
 
 def test_health_info_and_metrics(live_server):
-    with live_server.client(auth=False) as http:
-        h = http.get("/healthz")
+    with live_server.client(auth=False) as anon:
+        h = anon.get("/healthz")
         assert h.status_code == 200 and h.json()["status"] == "ok"
+        assert anon.get("/api/info").status_code == 401 and anon.get("/metrics").status_code == 401
+    with live_server.client() as http:
         info = http.get("/api/info").json()
         assert info["auth_required"] is True and info["max_upload_bytes"] == 8 * 2 ** 20
         assert ".mp4" in info["video_extensions"] and "ntu" in info["skeleton_formats"]
@@ -68,7 +70,7 @@ def test_health_info_and_metrics(live_server):
 
 
 def test_auth_on_mutating_endpoints(live_server):
-    with live_server.client(auth=False) as anon:
+    with live_server.client(auth=False) as anon, live_server.client() as http:
         for method, path, kw in (("post", "/api/clips", {"files": {"file": ("a.json", b"{}")}}),
                                  ("post", "/api/datasets", {"json": {"name": "x"}}),
                                  ("put", "/api/clips/nope/labels", {"json": {"segments": []}}),
@@ -79,9 +81,10 @@ def test_auth_on_mutating_endpoints(live_server):
             assert "Authorization: Bearer" in r.json()["detail"]
             r = getattr(anon, method)(path, headers={"Authorization": "Bearer wrong"}, **kw)
             assert r.status_code == 401 and "wrong bearer token" in r.json()["detail"]
-        # reads are open
-        assert anon.get("/api/clips").status_code == 200
-        assert anon.get("/api/models").status_code == 200
+            assert http.get("/api/info").status_code == 200  # the right token clears the wrong-token count
+        # reads need the token too (the service holds videos of people)
+        assert anon.get("/api/clips").status_code == 401
+        assert anon.get("/api/models").status_code == 401
 
 
 def test_cors_allow_list(live_server):
@@ -321,7 +324,7 @@ def test_events_log_filters(live_server):
                        "probability": 0.6}, {"track": 1, "label": "clapping", "start": 80, "end": 99, "emitted": 101,
                                              "score": 1.5, "probability": 0.7}], source=src, time_s=t0)
     store.close()
-    with live_server.client(auth=False) as http:
+    with live_server.client() as http:
         get = lambda **q: http.get("/api/events", params={"source": src, **q})  # noqa: E731
         evs = get().json()
         assert [e["label"] for e in evs] == ["clapping", "clapping", "waving"]

@@ -84,7 +84,7 @@ def hello(sock, **fields) -> dict:
 
 
 def active_streams(server, kind: str = "stream") -> float:
-    text = httpx.get(server.base_url + "/metrics", timeout=10).text
+    text = httpx.get(server.base_url + "/metrics", headers=server.headers, timeout=10).text
     m = re.search(r'^gesturelets_active_streams\{kind="%s"\} ([0-9.e+-]+)$' % kind, text, re.M)
     return float(m.group(1)) if m else 0.0
 
