@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -427,6 +428,52 @@ def test_live_skeletons_from_a_server_side_file_source(page):
         return n; }""")
     assert skeleton_pixels > 50, "no skeleton was drawn on the live canvas"
     shot(page, "live")
+
+
+def test_the_token_prompt_says_missing_then_wrong_and_goes_once_right(browser, server):
+    """A tab without the token: the prompt says the server needs one, then that the one given is wrong,
+    and goes away (the page loads) with the right one, which is kept in this tab only and never sent in
+    a URL; the clip's video plays through a signed link."""
+    from playwright.sync_api import expect
+    with api(server) as http:
+        r = http.post("/api/clips", files={"file": (CLIP.name, CLIP.read_bytes(), "video/mp4")})
+        clip_id = r.json()["clip"]["id"]
+    ctx = browser.new_context(viewport=VIEWPORT)
+    pg = ctx.new_page()
+    errors: list[str] = []
+    urls: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.on("console", lambda m: errors.append(f"CSP: {m.text}") if "Content Security Policy" in m.text else None)
+    pg.on("request", lambda req: urls.append(req.url))
+    pg.on("websocket", lambda ws: urls.append(ws.url))
+    try:
+        pg.goto(f"{server.base_url}/#/clips")
+        prompt = pg.locator("#token-prompt")
+        expect(prompt).to_be_visible()
+        expect(prompt).to_contain_text("This server needs its API token")
+        expect(pg.locator("#server-status")).to_contain_text("API token needed")
+        shot(pg, "token-missing")
+        pg.fill("#token-prompt-input", "not-the-right-token")
+        pg.click("#token-prompt button")
+        expect(prompt).to_contain_text("The API token is wrong")
+        expect(pg.locator("#server-status")).to_contain_text("wrong API token")
+        shot(pg, "token-wrong")
+        pg.fill("#token-prompt-input", server.token)
+        pg.click("#token-prompt button")
+        expect(prompt).to_be_hidden()
+        expect(pg.locator("#server-status")).to_contain_text("gesturelets")
+        wait_ready_clip(pg, CLIP.stem).click()
+        video = pg.locator(".player video").first
+        expect(video).to_have_attribute("src", re.compile(r"/video\?exp=\d+&sig="))
+        pg.wait_for_function("() => { const v = document.querySelector('.player video'); return v && v.readyState >= 2; }",
+                             timeout=60_000)
+        shot(pg, "token-right")
+        assert pg.evaluate("sessionStorage.getItem('gesturelets.token')") == server.token
+        assert pg.evaluate("localStorage.getItem('gesturelets.token')") is None
+        assert not [u for u in urls if server.token in u or "token=" in u], urls
+    finally:
+        ctx.close()
+    assert not errors, errors
 
 
 @pytest.fixture(scope="module")

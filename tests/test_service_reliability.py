@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sqlite3
 import time
 
 import httpx
@@ -92,6 +93,8 @@ def test_restart_marks_interrupted_jobs_failed_and_keeps_data(server_factory, tm
         job_id, video_clip = r.json()["job"]["id"], r.json()["clip"]["id"]
         wait_running_worker(srv, http, job_id)
     srv.kill()  # SIGKILL: no shutdown code runs
+    with sqlite3.connect(data / "gesturelets.sqlite3") as db:  # the database survived the kill whole
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     leftovers = list((data / "tmp").iterdir())
     (data / "clips" / "c-half-written").mkdir()  # as if killed between moving an upload in and its row
     srv2 = server_factory(data_dir=data)
