@@ -8,7 +8,7 @@ Each attack is one of the cases of the hardening issue that cost the server memo
 600 KB whose arrays.npz inflates to gigabytes, a 1 MB PNG of 20000 x 20000 pixels on /ws/stream, and
 300 connections that never finish their headers (half of them send nothing, half send half a request). For each it prints what the server answered, how
 long it took, and the server process's peak resident memory (VmHWM, reset before every attack
-through /proc/PID/clear_refs) against its idle memory, plus the peak of its worker processes (sampled
+through /proc/PID/clear_refs) against its idle memory (after one stream has loaded the pose model), plus the peak of its worker processes (sampled
 every 20 ms). The last line is one JSON object with every figure.
 
 The payload builders are also used by tests/test_hardening.py. Runs the server with whatever
@@ -287,6 +287,8 @@ def half_open(base: str, n: int = 300, wait_s: float = 15.0) -> dict:
 def run(base: str, pid: int, token: str) -> dict:
     import httpx
 
+    ws_roundtrip(base, token, [skeletons_message(1)])  # load the pose model first: idle means ready to stream
+    time.sleep(1.0)
     report: dict = {"idle_rss_mb": round(rss(pid) / MB, 1), "attacks": {}}
 
     def record(name: str, fn) -> None:
