@@ -1,10 +1,10 @@
-"""Gesturelet descriptor: shapes, invariances, missing joints, online == batch, codebook."""
+"""Gesturelet descriptor: shapes, invariances, missing joints, codebook (online == batch: test_online_paths)."""
 import numpy as np
 import pytest
 
 from gesturelets.recognition.codebook import Codebook, histogram
-from gesturelets.recognition.descriptor import (DescriptorConfig, OnlineFeatures, block_rms, block_slices,
-                                                canonical_coords, raw_descriptors, weigh)
+from gesturelets.recognition.descriptor import (DescriptorConfig, block_rms, block_slices, canonical_coords,
+                                                raw_descriptors, weigh)
 from gesturelets.skeletons.joints import UnknownJointSetError, mirror
 from gesturelets.recognition.synthetic import generate_clips
 
@@ -61,21 +61,6 @@ def test_bad_input():
         canonical_coords(np.zeros((5, 12, 3)), "coco17")
     with pytest.raises(ValueError, match="shape"):
         canonical_coords(np.zeros((5, 17)), "coco17")
-
-
-def test_online_features_equal_batch(clip):
-    cfg = DescriptorConfig()
-    k = clip.copy()
-    k[3:6, 9] = np.nan  # a wrist gap
-    k[3:6, 9, 2] = 0
-    raw, valid = raw_descriptors(k, cfg)
-    for n in (1, 2, 3, len(k)):
-        r_b, v_b = raw_descriptors(k[:n], cfg)
-        of = OnlineFeatures(cfg, capacity=1)
-        of.grow(2)
-        x = canonical_coords(k[:n], "coco17")
-        rows = [of.push(np.array([1]), x[t:t + 1])[0] for t in range(n)] + [of.flush(1)]
-        np.testing.assert_allclose(np.concatenate(rows), r_b[v_b], atol=1e-9)
 
 
 def test_block_rms_is_over_the_valid_rows_of_all_examples(clip):
@@ -172,11 +157,3 @@ def test_posture_is_neck_over_shoulder_width_in_any_weighting():
     flat[:, 4:6] += rng.normal(size=(3, 2)).astype(np.float32) * 1e-6
     assert (np.abs(posture(flat, 2)) <= POSTURE_CLIP).all()
 
-
-def test_as_index():
-    from gesturelets.recognition.descriptor import as_index
-
-    assert as_index(np.array([3, 4, 5])) == slice(3, 6)
-    assert as_index(np.array([2])) == slice(2, 3)
-    assert isinstance(as_index(np.array([1, 3])), np.ndarray)
-    assert isinstance(as_index(np.array([1, 0, 2])), np.ndarray)

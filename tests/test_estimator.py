@@ -376,7 +376,7 @@ def test_posture_words_are_bins_after_the_main_words(data):
     assert est.posture_codebook_.size == 16 and est.n_words_ == 56 and est.W_.shape[1] == 56
     assert est.training_summary_["posture_words"] == 16 and est.training_summary_["codebook_size"] == 40
     raw, valid = est._raw(np.asarray(Xt[0], dtype=np.float32))
-    d = est._weigh(raw[valid])
+    d = est.weigh_descriptors(raw[valid])
     idx, w = est._soft_assign(d)
     assert idx.shape == (len(d), 4) and (idx[:, :2] < 40).all() and (idx[:, 2:] >= 40).all()
     np.testing.assert_allclose(w[:, :2].sum(1), 0.75, rtol=1e-6)

@@ -67,8 +67,8 @@ def test_the_usual_descriptor_takes_the_compiled_lane(monkeypatch, params, compi
     """Every frame of the usual descriptor, close-ups without hips included, goes through the kernels;
     other descriptor forms through the numpy paths."""
     est = _fit(**params)
-    calls = {"fast": 0, "slow": 0, "compiled": 0}
-    for name in ("push_fast", "push_slow", "push_compiled"):
+    calls = {"numpy": 0, "compiled": 0}
+    for name in ("push_numpy", "push_compiled"):
         orig = getattr(_Rings, name)
 
         def counted(self, *a, _orig=orig, _key=name.split("_")[1], **k):
@@ -83,9 +83,9 @@ def test_the_usual_descriptor_takes_the_compiled_lane(monkeypatch, params, compi
         det.update(f, {0: p, 1: close[f]} if f > 20 else {0: p})
     assert det._rings.compiled is compiled
     if compiled:
-        assert calls == {"fast": 0, "slow": 0, "compiled": 40}
+        assert calls == {"numpy": 0, "compiled": 40}
     else:
-        assert calls["compiled"] == 0 and calls["fast"] > 30
+        assert calls == {"numpy": 40, "compiled": 0}
 
 
 def test_warm_up_compiles_the_kernels_and_the_service_runs_it(caplog):

@@ -1,5 +1,5 @@
-"""Online detector internals: the short per-track path and the one-person lane give the batch
-descriptors bit for bit and the batch scores; the Python Kadane state machine equals the vectorised
+"""Online detector internals: the compiled and the numpy lanes give the batch descriptors bit for bit
+(to one float32 ulp) and the batch scores; the Python Kadane state machine equals the vectorised
 numpy one it replaced."""
 import numpy as np
 import pytest
@@ -105,7 +105,7 @@ def test_descriptors_and_scores_equal_batch(model, tracks, together):
     C = len(est.classes_)
     for t, (st, k) in tracks.items():
         raw, valid = raw_descriptors(k, est.descriptor_config_)
-        ref = est._weigh(raw[valid])
+        ref = est.weigh_descriptors(raw[valid])
         frames = np.flatnonzero(valid)
         assert sorted(got[t]) == [st + int(i) for i in frames], f"track {t}: frames scored"
         online_d = np.stack([got[t][st + int(i)][1] for i in frames])
@@ -122,6 +122,21 @@ def test_descriptors_and_scores_equal_batch(model, tracks, together):
         # and the batch path itself (one product for the whole track: float32 rounding only)
         s_batch = est.frame_scores(k)[0][valid]
         assert np.mean(np.abs(online_s - s_batch) < 1e-4) > 0.98
+
+
+def test_short_tracks_equal_batch(model):
+    """Tracks of 1, 2 and 3 frames and a whole clip, with a wrist gap: every valid frame gets the batch
+    descriptor, the last two from the flush (padded with the last frame, as the batch pads)."""
+    k = generate_clips(1, seed=4, labels=["waving"])[0].tracks[0].keypoints.copy()
+    k[3:6, 9] = np.nan  # a wrist gap
+    k[3:6, 9, 2] = 0
+    for n in (1, 2, 3, len(k)):
+        got = _run(model, {0: (0, k[:n])}, together=True)[0]
+        raw, valid = raw_descriptors(k[:n], model.descriptor_config_)
+        frames = np.flatnonzero(valid)
+        assert sorted(got) == frames.tolist()
+        online_d = np.stack([got[int(i)][1] for i in frames])
+        np.testing.assert_array_max_ulp(online_d, model.weigh_descriptors(raw[valid]), maxulp=1)
 
 
 def test_detections_equal_batch_with_missing_joints(tracks):
@@ -297,7 +312,7 @@ def test_camera_space_tracks_equal_batch(tracks, use_3d):
     assert OnlineDetector(est)._rings.compiled
     for t, (st, k) in cam.items():
         raw, valid = raw_descriptors(k, est.descriptor_config_)
-        ref = est._weigh(raw[valid])
+        ref = est.weigh_descriptors(raw[valid])
         online_d = np.stack([got[t][st + int(i)][1] for i in np.flatnonzero(valid)])
         np.testing.assert_array_max_ulp(online_d, ref, maxulp=1)
     det = OnlineDetector(est, max_idle_frames=1000)

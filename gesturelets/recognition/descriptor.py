@@ -23,8 +23,11 @@ position (a causal fill, so the online detector computes exactly the same thing)
 seen yet sits on the hip centre. Frames before the body has been seen well enough to have a scale
 (neck and hip centre) are *invalid*: their descriptor is zero and they do not vote.
 
-Everything here is vectorised over frames (batch) or over tracks (online, :class:`OnlineFeatures`);
-both paths share :func:`window_features`, so the online detector reproduces the batch descriptor.
+Everything here is vectorised over frames. The online detector (:mod:`.online`) keeps the same
+per-frame state incrementally and computes each window with these functions
+(:func:`scale_measurement`, :func:`fill_unseen`, :func:`hip_centred`, :func:`joint_angles`,
+:func:`window_features`), or with their compiled twin in :mod:`.online_kernels`, so it reproduces
+the batch descriptor.
 """
 from __future__ import annotations
 
@@ -37,16 +40,21 @@ from gesturelets.skeletons.joints import CANONICAL, get_joint_set
 
 __all__ = [
     "ANGLE_TRIPLETS",
+    "DERIVATIVE_KERNELS",
     "DescriptorConfig",
     "canonical_coords",
-    "frame_features",
+    "canonical_sources",
+    "scale_measurement",
+    "fill_unseen",
+    "hip_centred",
+    "joint_angles",
     "window_features",
     "raw_descriptors",
     "block_slices",
     "weigh",
     "weight_vector",
+    "apply_weights",
     "block_rms",
-    "OnlineFeatures",
     "ARM_PAIRS",
     "arm_block",
     "arm_indices",
@@ -77,6 +85,7 @@ _NOT_HIP = np.array([0.0 if i == HIP else 1.0 for i in range(CANONICAL.size)])[:
 # Centred 5-frame Savitzky–Golay (quadratic) derivative kernels, frames t-2 .. t+2.
 D1 = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) / 10.0
 D2 = np.array([2.0, -1.0, -2.0, -1.0, 2.0]) / 7.0
+DERIVATIVE_KERNELS = np.stack([D1, D2])  # (2, 5): first and second derivative over t-2..t+2
 L_SHOULDER, R_SHOULDER = _J["l_shoulder"], _J["r_shoulder"]
 L_HIP, R_HIP = _J["l_hip"], _J["r_hip"]
 SHOULDER_RATIO = 1.4  # torso length / shoulder width, roughly (fall-back scale)
@@ -103,7 +112,7 @@ class DescriptorConfig:
 _PAIRS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def _pairs(joint_set: str):
+def canonical_sources(joint_set: str) -> tuple[np.ndarray, np.ndarray]:
     """Two source-index arrays per canonical joint (the same index twice for a joint the set has)."""
     js = get_joint_set(joint_set)
     if js.name not in _PAIRS:
@@ -125,7 +134,7 @@ def canonical_coords(poses: np.ndarray, joint_set: str, use_3d: bool = False) ->
     if poses.ndim != 3 or poses.shape[1] != js.size or poses.shape[2] not in (3, 4):
         raise ValueError(f"poses must have shape (T, {js.size}, 3|4) for joint set {js.name!r}, "
                          f"got {poses.shape}")
-    i1, i2 = _pairs(js.name)
+    i1, i2 = canonical_sources(js.name)
     xyz = np.where((poses[..., -1:] > 0), poses[..., :-1], np.nan).astype(np.float64)
     can = 0.5 * (xyz[:, i1] + xyz[:, i2])
     if can.shape[2] == 2:
@@ -137,7 +146,7 @@ def canonical_coords(poses: np.ndarray, joint_set: str, use_3d: bool = False) ->
     return np.stack([can[..., 0] / z, -can[..., 1] / z], axis=-1)
 
 
-def _fallback(filled: np.ndarray) -> np.ndarray:
+def fill_unseen(filled: np.ndarray) -> np.ndarray:
     """Joints never seen yet → hip centre (or the mean of the known joints where the hip centre is
     unknown). Works on ``(..., 15, D)``; a frame with nothing known stays NaN."""
     hip = filled[..., HIP, :]
@@ -154,9 +163,9 @@ def _dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt((d * d).sum(axis=-1))
 
 
-def _scale_candidate(filled: np.ndarray, seen: np.ndarray, scale: str) -> np.ndarray:
+def scale_measurement(filled: np.ndarray, seen: np.ndarray, scale: str) -> np.ndarray:
     """Per-frame scale measurement (NaN when unavailable), ``filled`` (..., 15, D) after the
-    forward fill but before the fallback; ``seen`` the joints seen in this very frame."""
+    forward fill but before :func:`fill_unseen`; ``seen`` the joints seen in this very frame."""
     torso = _dist(filled[..., NECK, :], filled[..., HIP, :])
     missing = np.isnan(torso)
     if missing.any():
@@ -174,7 +183,7 @@ def _scale_candidate(filled: np.ndarray, seen: np.ndarray, scale: str) -> np.nda
     return np.where(ok, height, torso)
 
 
-def _angles(x: np.ndarray) -> np.ndarray:
+def joint_angles(x: np.ndarray) -> np.ndarray:
     """Joint angles ``(..., 9)`` of ``(..., 15, D)`` coordinates: signed in 2D, unsigned in 3D."""
     a = x[..., ANGLE_TRIPLETS[:, 0], :] - x[..., ANGLE_TRIPLETS[:, 1], :]
     c = x[..., ANGLE_TRIPLETS[:, 2], :] - x[..., ANGLE_TRIPLETS[:, 1], :]
@@ -186,37 +195,31 @@ def _angles(x: np.ndarray) -> np.ndarray:
     return np.arctan2(cross, dot)
 
 
-def frame_features(x: np.ndarray, scale: np.ndarray, angles: bool = True):
-    """From filled coordinates ``(..., 15, D)`` and scale ``(...)``: the coordinates themselves (the
-    derivatives are taken on them and divided by the centre frame's scale, which keeps them
-    translation invariant), P (hip-centred / scale, hip dropped) and the joint angles."""
-    p = ((x - x[..., HIP:HIP + 1, :]) / scale[..., None, None])[..., _POS_JOINTS, :]
-    return x, p, (_angles(x) if angles else np.zeros(x.shape[:-2] + (N_ANGLES,)))
+def hip_centred(x: np.ndarray) -> np.ndarray:
+    """Filled coordinates ``(..., 15, D)`` relative to the hip centre, the hip centre itself as is
+    (so the whole body's motion, a jump, shows in its two columns): what the derivatives are taken on."""
+    return x - x[..., HIP:HIP + 1, :] * _NOT_HIP
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-_KERNELS = np.stack([D1, D2])  # (2, 5): first and second derivative over t-2..t+2
+def window_features(q: np.ndarray, s: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
+    """Raw (unweighted) descriptor rows of the centre frames of 5-frame windows.
 
-
-def window_features(qw: np.ndarray, p: np.ndarray, thw: np.ndarray, s: np.ndarray,
-                    angles: bool = True) -> np.ndarray:
-    """Raw (unweighted) descriptor rows from 5-frame windows.
-
-    ``qw`` (N, 5, 15, D) filled joints t-2..t+2, ``p`` (N, 14, D) the centre frame's hip-centred
-    normalised joints, ``thw`` (N, 5, 9) angles, ``s`` (N,) the centre frame's scale.
-    Returns (N, 14D + 15D + 15D + 9 + 4D) (the angle block zero unless ``angles``)."""
-    n = qw.shape[0]
-    # joints relative to the hip centre, plus the hip centre itself: body motion stays in 2 columns
-    qw = qw - qw[:, :, HIP:HIP + 1, :] * _NOT_HIP
-    der = np.matmul(_KERNELS, qw.reshape(n, 5, -1)) * (1.0 / s)[:, None, None]  # (N, 2, 15D)
-    if angles:
-        dth = (_wrap(thw[:, 3] - thw[:, 1]) + 2.0 * _wrap(thw[:, 4] - thw[:, 0])) / 10.0
+    ``q`` (N, 5, 15, D) the :func:`hip_centred` filled joints of frames t-2..t+2, ``s`` (N,) the
+    centre frame's scale, ``theta`` (N, 5, 9) their :func:`joint_angles` (None: the angle block is
+    zero). Returns (N, 14D + 15D + 15D + 9 + 4D). P is the centre frame's hip-centred joints over
+    its scale; the derivatives, divided by the same scale, stay translation invariant."""
+    n = q.shape[0]
+    p = q[:, 2][:, _POS_JOINTS] / s[:, None, None]
+    der = np.matmul(DERIVATIVE_KERNELS, q.reshape(n, 5, -1)) * (1.0 / s)[:, None, None]  # (N, 2, 15D)
+    if theta is not None:
+        dth = (_wrap(theta[:, 3] - theta[:, 1]) + 2.0 * _wrap(theta[:, 4] - theta[:, 0])) / 10.0
     else:
         dth = np.zeros((n, N_ANGLES))
-    return np.concatenate([p.reshape(n, -1), der.reshape(n, -1), dth, arm_block(p.reshape(n, 14, -1))], axis=1)
+    return np.concatenate([p.reshape(n, -1), der.reshape(n, -1), dth, arm_block(p)], axis=1)
 
 
 @lru_cache(maxsize=None)
@@ -278,7 +281,7 @@ def _block_weights(alpha: float, beta: float, gamma: float, arm_weight: float) -
 
 def _ema(c: np.ndarray, a: float) -> np.ndarray:
     """Causal exponential moving average of the forward-filled measurements ``c`` (NaN until
-    the first measurement); the same float operations as :class:`OnlineFeatures`."""
+    the first measurement); the same float operations as the online detector's per-frame update."""
     out = np.full(len(c), np.nan)
     s = float("nan")
     last = float("nan")
@@ -304,20 +307,21 @@ def raw_descriptors(poses: np.ndarray, config: DescriptorConfig) -> tuple[np.nda
     idx = np.where(seen, np.arange(t)[:, None], -1)
     idx = np.maximum.accumulate(idx, axis=0) if t else idx
     ff = np.where((idx >= 0)[..., None], x[np.maximum(idx, 0), np.arange(x.shape[1])[None, :]], np.nan)
-    cand = _scale_candidate(ff, seen, config.scale)
+    cand = scale_measurement(ff, seen, config.scale)
     scale = _ema(cand, config.scale_smoothing)
-    filled = _fallback(ff)
+    filled = fill_unseen(ff)
     valid = ~np.isnan(scale) & ~np.isnan(filled[..., 0]).any(axis=1)
     dim = block_slices(d)[-1].stop
     out = np.zeros((t, dim))
     if not valid.any():
         return out, valid
     first = int(np.argmax(valid))  # once valid, every later frame is valid (forward fill)
-    q, p, th = frame_features(filled[first:], scale[first:], config.angles)
+    x = filled[first:]
+    th = joint_angles(x) if config.angles else None
     n = t - first
     pad = np.concatenate([[0, 0], np.arange(n), [n - 1, n - 1]])
     win = pad[np.arange(n)[:, None] + np.arange(5)[None, :]]
-    out[first:] = window_features(q[win], p, th[win], scale[first:], config.angles)
+    out[first:] = window_features(hip_centred(x)[win], scale[first:], None if th is None else th[win])
     return out, valid
 
 
@@ -360,6 +364,16 @@ def weight_vector(dim: int, alpha: float, beta: float, gamma: float, normalisati
     return cols, w
 
 
+def apply_weights(raw: np.ndarray, cols: np.ndarray, w: np.ndarray, normalisation: str = "rms") -> np.ndarray:
+    """Weighted descriptors (float32) of raw rows under a :func:`weight_vector` (unit norm in the
+    paper form)."""
+    out = raw[:, cols] * w
+    if normalisation == "paper":
+        nrm = np.sqrt((out * out).sum(axis=1, keepdims=True))
+        out = out / np.where(nrm > 1e-12, nrm, 1.0)
+    return out.astype(np.float32)
+
+
 def weigh(raw: np.ndarray, dim: int, alpha: float, beta: float, gamma: float, normalisation: str = "rms",
           rms: np.ndarray | None = None, use_angles: bool = True, clip: float | None = None,
           arm_weight: float = 0.0) -> np.ndarray:
@@ -367,11 +381,7 @@ def weigh(raw: np.ndarray, dim: int, alpha: float, beta: float, gamma: float, no
     ``clip`` caps each block's norm at ``clip`` times its RMS (tracking glitches make heavy tails)."""
     if not clip or normalisation == "paper":
         cols, w = weight_vector(dim, alpha, beta, gamma, normalisation, rms, use_angles, arm_weight)
-        out = raw[:, cols] * w
-        if normalisation == "paper":
-            nrm = np.sqrt((out * out).sum(axis=1, keepdims=True))
-            out = out / np.where(nrm > 1e-12, nrm, 1.0)
-        return out.astype(np.float32)
+        return apply_weights(raw, cols, w, normalisation)
     if normalisation != "rms":
         raise ValueError(f"normalisation must be 'rms' or 'paper', got {normalisation!r}")
     # the rms form with a cap: each block in units of its training RMS, its norm capped, then weighted
@@ -387,118 +397,3 @@ def weigh(raw: np.ndarray, dim: int, alpha: float, beta: float, gamma: float, no
         blocks.append(b * (bw[i] / r * r))
     out = np.concatenate(blocks, axis=1)
     return out.astype(np.float32)
-
-
-def as_index(slots: np.ndarray):
-    """A slice for a contiguous ascending run of slots (numpy then works on views, no copies),
-    else the index array itself."""
-    n = len(slots)
-    if n and slots[-1] - slots[0] == n - 1 and (n < 3 or (np.diff(slots) == 1).all()):
-        return slice(int(slots[0]), int(slots[-1]) + 1)
-    return slots
-
-
-class OnlineFeatures:
-    """Incremental raw descriptors for many tracks at once (slots), O(1) per frame and track.
-
-    ``push(slots, coords)`` takes the newest canonical coordinates ``(n, 15, D)`` (NaN = missing) of
-    the tracks in ``slots`` and returns the raw descriptors of the frame two steps back for the
-    slots that have one (with a mask), exactly what :func:`raw_descriptors` gives for that frame."""
-
-    def __init__(self, config: DescriptorConfig, dim: int = 2, capacity: int = 8):
-        self.config = config
-        self.dim = dim
-        self._alloc(capacity)
-
-    def _alloc(self, capacity: int):
-        d = self.dim
-        self.capacity = capacity
-        self.last = np.full((capacity, 15, d), np.nan)       # forward-filled coordinates
-        self.cand = np.full(capacity, np.nan)                # last scale measurement
-        self.scale = np.full(capacity, np.nan)
-        # one ring (oldest first) of the last 5 frames: coordinates | angles | P | scale
-        self._q_end = 15 * d
-        self._th_end = self._q_end + N_ANGLES
-        self._p_end = self._th_end + 14 * d
-        self.ring = np.zeros((capacity, 5, self._p_end + 1))
-        self.count = np.zeros(capacity, dtype=np.int64)      # valid frames pushed so far
-
-    def grow(self, capacity: int):
-        old = (self.last, self.cand, self.scale, self.ring, self.count)
-        n = self.capacity
-        self._alloc(capacity)
-        for new, o in zip((self.last, self.cand, self.scale, self.ring, self.count), old):
-            new[:n] = o
-
-    def reset_slots(self, slots: np.ndarray):
-        self.last[slots] = np.nan
-        self.cand[slots] = np.nan
-        self.scale[slots] = np.nan
-        self.count[slots] = 0
-
-    def _window(self, ring: np.ndarray) -> np.ndarray:
-        """Raw descriptors of the centre frame (index 2) of ``ring`` rows (n, 5, F)."""
-        n, d = len(ring), self.dim
-        qw = ring[:, :, :self._q_end].reshape(n, 5, 15, d)
-        thw = ring[:, :, self._q_end:self._th_end]
-        p = ring[:, 2, self._th_end:self._p_end].reshape(n, 14, d)
-        return window_features(qw, p, thw, ring[:, 2, -1], self.config.angles)
-
-    def push(self, slots: np.ndarray, coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ix = as_index(slots)
-        seen = ~np.isnan(coords[..., 0])
-        last = np.where(seen[..., None], coords, self.last[ix])
-        self.last[ix] = last
-        c = _scale_candidate(last, seen, self.config.scale)
-        cand = np.where(np.isnan(c), self.cand[ix], c)
-        self.cand[ix] = cand
-        s = self.scale[ix]
-        s = np.where(np.isnan(s), cand, s)
-        a = self.config.scale_smoothing
-        s = a * cand + (1.0 - a) * s
-        self.scale[ix] = s
-        nan_last = np.isnan(last[..., 0])
-        if nan_last.any():
-            filled = _fallback(last)
-            valid = ~np.isnan(s) & ~np.isnan(filled[..., 0]).any(axis=1)
-        else:  # every joint known: nothing to fill
-            filled = last
-            valid = ~np.isnan(s)
-        out_mask = np.zeros(len(slots), dtype=bool)
-        if not valid.any():
-            return np.zeros((0, block_slices(self.dim)[-1].stop)), out_mask
-        all_valid = valid.all()
-        vs = ix if all_valid else slots[valid]
-        if not all_valid:
-            filled, s = filled[valid], s[valid]
-        q, p, th = frame_features(filled, s, self.config.angles)
-        n = len(s)
-        row = np.concatenate([q.reshape(n, -1), th, p.reshape(n, -1), s[:, None]], axis=1)
-        cnt = self.count[vs].copy()
-        ring = self.ring[vs]  # a view for a slice
-        ring[:, :-1] = ring[:, 1:].copy()
-        ring[:, -1] = row
-        first = cnt == 0
-        if first.any():  # a new track fills its whole ring with its first frame (edge padding)
-            ring[first] = row[first][:, None]
-        if not isinstance(vs, slice):
-            self.ring[vs] = ring
-        self.count[vs] = cnt + 1
-        ready = cnt + 1 >= 3  # the frame two back has its t+2 neighbour now
-        out_mask[np.flatnonzero(valid)[ready]] = True
-        if not ready.any():
-            return np.zeros((0, block_slices(self.dim)[-1].stop)), out_mask
-        return self._window(ring if ready.all() else ring[ready]), out_mask
-
-    def flush(self, slot: int) -> np.ndarray:
-        """Raw descriptors of a track's last (up to two) frames, padding with its last frame."""
-        n = int(self.count[slot])
-        if n == 0:
-            return np.zeros((0, block_slices(self.dim)[-1].stop))
-        ring = self.ring[slot:slot + 1].copy()
-        rows = []
-        for _ in range(min(n, 2)):
-            ring[:, :-1] = ring[:, 1:].copy()
-            ring[:, -1] = ring[:, -2]
-            rows.append(self._window(ring))
-        return np.concatenate(rows)

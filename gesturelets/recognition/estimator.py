@@ -38,7 +38,8 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 
 from gesturelets.recognition.codebook import Codebook, histogram
-from gesturelets.recognition.descriptor import DescriptorConfig, block_rms, posture, raw_descriptors, weigh, weight_vector
+from gesturelets.recognition.descriptor import (DescriptorConfig, apply_weights, block_rms, posture, raw_descriptors,
+                                                weigh, weight_vector)
 from gesturelets.skeletons.joints import get_joint_set, mirror as mirror_poses
 
 __all__ = ["BagOfGesturelets", "Cancelled", "VARIANTS", "kadane", "DEFAULT_WAIT", "PAPER_PARAMS", "learn_thresholds",
@@ -196,7 +197,10 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     def _raw(self, x: np.ndarray):
         return raw_descriptors(x, self.descriptor_config_)
 
-    def _weigh(self, raw: np.ndarray) -> np.ndarray:
+    def weigh_descriptors(self, raw: np.ndarray) -> np.ndarray:
+        """Weighted descriptors (float32) of raw descriptor rows (:func:`~.descriptor.raw_descriptors`):
+        this model's block weights, normalisation and cap. The weight vector is cached: the online
+        detector's numpy lane calls this every frame."""
         if not self.block_clip:
             key = (self.dim_, self.alpha, self.beta, self.gamma, self.normalisation, self.use_angles,
                    self.arm_weight, tuple(np.asarray(self.rms_).tolist()))
@@ -205,17 +209,13 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 cols, w = weight_vector(self.dim_, self.alpha, self.beta, self.gamma, self.normalisation,
                                         self.rms_, self.use_angles, self.arm_weight)
                 cache = self.__dict__["_wcache"] = (key, cols, w)
-            out = raw[:, cache[1]] * cache[2]
-            if self.normalisation == "paper":
-                nrm = np.sqrt((out * out).sum(axis=1, keepdims=True))
-                out = out / np.where(nrm > 1e-12, nrm, 1.0)
-            return out.astype(np.float32)
+            return apply_weights(raw, cache[1], cache[2], self.normalisation)
         return weigh(raw, self.dim_, self.alpha, self.beta, self.gamma, self.normalisation, self.rms_,
                      self.use_angles, self.block_clip, self.arm_weight)
 
     def _assign(self, x: np.ndarray):
         raw, valid = self._raw(x)
-        idx, w = self._soft_assign(self._weigh(raw))
+        idx, w = self._soft_assign(self.weigh_descriptors(raw))
         w = w * valid[:, None]
         return idx, w, valid
 
@@ -316,7 +316,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         owner = np.array(owner)
         self.dim_ = 3 if (self.use_3d and X[0].shape[2] == 4) else 2
         self.rms_ = block_rms([r[v] for r, v in raws], self.dim_)
-        descs = [self._weigh(r) for r, _ in raws]
+        descs = [self.weigh_descriptors(r) for r, _ in raws]
 
         # 2. codebook
         say(0.15, "codebook")

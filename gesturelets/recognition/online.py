@@ -6,17 +6,14 @@ threshold ("armed") and for how many frames the score has been negative since.
 
 * the descriptor is computed incrementally for the frame two steps back (the centred 5-frame window
   needs frames t-2..t+2), so ``emitted >= end + 1``. Each track keeps a ring of its last five valid
-  frames (hip-centred joints, scale, frame id); the window's centre frame gets the operations of
-  :func:`~.descriptor.window_features` (P block, both derivative kernels, divided by the scale),
-  then the block weights: the values are the batch descriptor's. A track whose neck and hip centre
-  have been seen and whose ring is full takes a short path (never-seen joints on the hip centre,
-  the torso as scale); any other frame takes the general path, built from the batch helpers
-  (:mod:`.descriptor`);
-* for the usual descriptor (weighted blocks, no joint angles, the torso as scale) every track, on
-  either path, goes through the compiled kernels (:mod:`.online_kernels`): pose to canonical
-  joints, the ring, the descriptor, its nearest words and their soft-weighted word-table terms in
-  one call for all the frame's tracks, because per-call numpy overhead was most of the cost; other
-  descriptors take the same steps in numpy (:meth:`_Rings.push_fast`, :meth:`_Rings.push_slow`);
+  frames (hip-centred joints, scale, frame id) in :class:`_Rings`; the window's centre frame gets
+  :func:`~.descriptor.window_features`, then the block weights: the values are the batch
+  descriptor's. One state, two ways to advance it: the usual descriptor (weighted blocks, no joint
+  angles, the torso as scale) goes through the compiled kernels (:mod:`.online_kernels`: pose to
+  canonical joints, the ring, the descriptor, its nearest words and their soft-weighted word-table
+  terms in one call for all the frame's tracks), because per-call numpy overhead was most of the
+  cost; the other forms, which the kernels do not implement, through numpy built from the batch
+  functions of :mod:`.descriptor` (:meth:`_Rings.push_numpy`);
 * the Kadane state of a track is a few short Python lists: with a handful of classes plain float
   arithmetic costs less than a numpy call, and it is the same IEEE double arithmetic;
 * ``vanilla`` emits when the run crosses the threshold; ``neutral`` / ``generated`` arm then and emit
@@ -25,7 +22,7 @@ threshold ("armed") and for how many frames the score has been negative since.
 * a detection resets every class of that person; the neutral class resets them without an event;
 * the run of frames that scored a gesture is its most typical stretch, not all of it (the frames
   where the arm rises and falls look like standing still); each class widens its event by learned
-  fractions of the run's length (``extend``, see :func:`~.estimator.tune_detector`): backwards
+  fractions of the run's length (``extend``, see :func:`~.tuning.tune_detector`): backwards
   at once, forwards by holding the event until that frame has been seen;
 * the probability is the logistic model on the detected segment's histogram, kept as cumulative
   sums so the segment's mean needs no history.
@@ -35,7 +32,6 @@ that both give the same detections, the same descriptors and the same per-frame 
 """
 from __future__ import annotations
 
-import math
 import threading
 from dataclasses import asdict, dataclass
 from itertools import compress
@@ -43,8 +39,10 @@ from operator import add, ge, not_
 
 import numpy as np
 
-from gesturelets.recognition.descriptor import (_KERNELS, HIP, HIPS_RATIO, N_ANGLES, N_ARM, NECK, SHOULDER_RATIO, arm_block, arm_indices, _NOT_HIP, _POS_JOINTS, _angles, _fallback, _pairs,
-                         _scale_candidate, _wrap, block_slices, canonical_coords, weight_vector)
+from gesturelets.recognition.descriptor import (DERIVATIVE_KERNELS, HIP, HIPS_RATIO, N_ANGLES, SHOULDER_RATIO,
+                                                arm_indices, canonical_coords, canonical_sources, fill_unseen,
+                                                hip_centred, joint_angles, scale_measurement, weight_vector,
+                                                window_features)
 from gesturelets.skeletons.joints import get_joint_set
 from gesturelets.recognition.online_kernels import canonical_into, pose_frame, scored_terms, track_frame
 
@@ -346,16 +344,15 @@ class _Rings:
     count of valid frames pushed (0, 1, 2 or more), and a ring of the last five valid frames plus a
     scratch frame, oldest first, each frame one row
     ``[q (15·D) | joint angles (9, when used) | scale | scale measurement | frame id]`` where ``q``
-    is the filled joints relative to the hip centre (the hip centre itself as is) — exactly what
-    :func:`~.descriptor.window_features` differentiates. The scale and measurement of the newest
-    frame are the slot's EMA state. :meth:`window` gives the descriptor of a window's centre frame.
+    is :func:`~.descriptor.hip_centred` of the filled joints. The scale and measurement of the
+    newest frame are the slot's EMA state. :meth:`window` gives the descriptor of a window's centre
+    frame (:func:`~.descriptor.window_features`).
 
-    The usual descriptor (``compiled``) pushes every slot through :meth:`push_compiled`, which does
-    both paths below in compiled code. Other descriptor forms use them in numpy: ``steady`` holds
-    the slots with two valid frames whose neck and hip centre have been seen (so the torso gives the
-    scale and never-seen joints sit on the hip centre): they take :meth:`push_fast`; other slots
-    (and any frame the short path cannot take, such as a degenerate torso) take :meth:`push_slow`,
-    the general path."""
+    Two ways to push a frame, one state: the usual descriptor (``compiled``: weighted blocks, no joint
+    angles, the torso as scale) goes through :meth:`push_compiled` (:mod:`.online_kernels`), because
+    per-call numpy overhead was most of the per-frame cost; the other descriptor forms (joint angles,
+    the paper's unit norm, capped blocks, the height scale), which the kernels do not implement, go
+    through :meth:`push_numpy`, built from the batch functions of :mod:`.descriptor`."""
 
     def __init__(self, est, capacity: int = 8):
         cfg = est.descriptor_config_
@@ -370,36 +367,21 @@ class _Rings:
         self.ccol = self.scol + 1
         self.fcol = self.scol + 2
         self.F = self.scol + 3
-        self.fast_scale = cfg.scale == "torso"
         self.np = 14 * D  # the P block: every joint but the hip centre, which is the last one
-        assert HIP == 14 and list(_POS_JOINTS) == list(range(14))
-        self.dim = block_slices(D)[-1].stop
-        self.weighted = est.normalisation == "rms" and not est.block_clip
+        assert HIP == 14
         self.estimator = est
-        self.arm = bool(est.arm_weight)
-        self._arm_joint, self._arm_shoulder = arm_indices(D)
-        if self.weighted:  # the weighted descriptor directly: the kept blocks in order, times w
-            cols, w = weight_vector(D, est.alpha, est.beta, est.gamma, est.normalisation, est.rms_,
-                                    est.use_angles, est.arm_weight)
-            width = len(cols)
-            keep = 44 * D + (N_ANGLES if self.angles else 0) + (N_ARM * D if self.arm else 0)
-            assert width == keep
-            self.w = w
-            self.width = width
-        else:
-            self.width = self.dim
-        self.steady: set[int] = set()
-        self.complete: set[int] = set()  # slots whose every joint has been seen
-        # the usual descriptor (weighted blocks, no joint angles, the torso as scale) is pushed by the
-        # compiled kernels (push_compiled); any other by push_fast / push_slow (the same steps in numpy)
-        self.compiled = self.weighted and not self.angles and self.fast_scale
-        if self.compiled:
+        weighted = est.normalisation == "rms" and not est.block_clip
+        self.compiled = weighted and not self.angles and cfg.scale == "torso"
+        if self.compiled:  # the weighted descriptor directly: the kept blocks in order, times w
+            _, w = weight_vector(D, est.alpha, est.beta, est.gamma, est.normalisation, est.rms_,
+                                 est.use_angles, est.arm_weight)
+            self.width = len(w)
             self._layout = np.array([self.nq, self.scol, self.ccol, self.fcol, self.np], dtype=np.int64)
             self._consts = np.array([self.a, self.b, SHOULDER_RATIO, HIPS_RATIO])
-            arm_j, arm_s = (self._arm_joint, self._arm_shoulder) if self.arm else ([], [])
+            arm_j, arm_s = arm_indices(D) if est.arm_weight else ([], [])
             self._arm_j = np.asarray(arm_j, dtype=np.int64)
             self._arm_s = np.asarray(arm_s, dtype=np.int64)
-            self._w64 = np.ascontiguousarray(self.w, dtype=np.float64)
+            self._w64 = np.ascontiguousarray(w, dtype=np.float64)
             self._raw = np.empty(self.width)
             self._out: dict[int, tuple] = {}  # push_compiled's buffers per number of slots, made on first use
         self._alloc(capacity)
@@ -428,103 +410,18 @@ class _Rings:
         self.ring[slot, :, self.scol:self.ccol + 1] = np.nan
         self.scale0[slot] = np.nan
         self.cand0[slot] = np.nan
-        self.steady.discard(slot)
-        self.complete.discard(slot)
 
-    # -- descriptors of window centres -----------------------------------------------------------
-    def window(self, win: np.ndarray, n: int) -> np.ndarray:
-        """Weighted descriptors (float32, as ``estimator._weigh`` gives) of the centre frames of
-        ``win`` (n, 5, F): the operations of :func:`~.descriptor.window_features` on the same
-        operands (the P block, the derivative kernels as one small matrix product, divided by the
-        centre frame's scale), then the block weights, so the values are the batch descriptor's."""
-        np_ = self.np
-        if n == 1:
-            s = float(win[0, 2, self.scol])
-            p = win[0, 2, :np_] / s  # hip-centred joints / scale (the hip centre is the last joint)
-            der = np.matmul(_KERNELS, win[0, :, :self.nq])  # (2, 15·D)
-            der *= 1.0 / s
-            parts = [p, der.reshape(-1)]
-        else:
-            s = win[:, 2, self.scol]
-            p = win[:, 2, :np_] / s[:, None]
-            der = np.matmul(_KERNELS, win[:, :, :self.nq])  # (n, 2, 15·D)
-            der *= (1.0 / s)[:, None, None]
-            parts = [p, der.reshape(n, -1)]
-        if self.angles:
-            th = win[:, :, self.acol:self.acol + N_ANGLES]
-            dth = (_wrap(th[:, 3] - th[:, 1]) + 2.0 * _wrap(th[:, 4] - th[:, 0])) / 10.0
-            parts.append(dth[0] if n == 1 else dth)
-        elif not self.weighted:
-            parts.append(np.zeros(N_ANGLES) if n == 1 else np.zeros((n, N_ANGLES)))
-        if self.arm or not self.weighted:
-            a = arm_block(p.reshape(n, 14, self.D))
-            parts.append(a[0] if n == 1 else a)
-        raw = np.concatenate(parts, axis=-1)
-        if self.weighted:
-            raw *= self.w
-            return raw.astype(np.float32).reshape(n, -1)
-        return self.estimator._weigh(raw.reshape(n, -1))
-
-    # -- the short path ----------------------------------------------------------------------------
-    def push_fast(self, ix, n: int, can: np.ndarray, fid: int, complete: bool, check: bool):
-        """Push the newest canonical coordinates ``can`` (n, 15, D) of the steady slots ``ix`` (a
-        slice, or an index array); ``complete``: every joint of these slots has been seen
-        (``check``: find out whether that is so now). Returns the descriptors of the frames two
-        pushes back and their frame ids, or None — then only ``last`` changed, and pushing the same
-        frame through :meth:`push_slow` gives the same ``last``.
-
-        For poses with finite coordinates wherever the score is positive (what the pose models and
-        loaders give) this is :meth:`push_slow` for a steady slot: the torso (neck to hip centre)
-        is the scale measurement, the fall-back fill puts never-seen joints on the hip centre."""
-        view = isinstance(ix, slice)
-        if view:
-            last = self.last[ix]
-            np.copyto(last, can, where=can[:, :, :1] == can[:, :, :1])
-        else:
-            last = np.where(can[:, :, :1] == can[:, :, :1], can, self.last[ix])
-            self.last[ix] = last
-        ring = self.ring[ix]
-        new = ring[:, 5]
-        q = new[:, :self.nq].reshape(n, 15, self.D)
-        np.subtract(last, last[:, HIP:HIP + 1], out=q)  # joints relative to the hip centre ...
-        q[:, HIP] = last[:, HIP]  # ... which itself stays as is
-        if not complete:
-            unseen = last != last
-            np.copyto(q, 0.0, where=unseen)  # never-seen joints sit on the hip centre
-            if check and not unseen.any():
-                self.complete.update(range(ix.start, ix.stop) if view else ix.tolist())
-        if n == 1:  # one track: the scalar arithmetic in Python floats (the same IEEE operations)
-            t2 = 0.0
-            for v in q[0, NECK].tolist():
-                t2 += v * v
-            torso = math.sqrt(t2)  # the torso measurement (neck to hip centre)
-            if not torso > 1e-9:
-                return None
-            row = new[0]
-            row[self.scol] = self.a * torso + self.b * float(ring[0, 4, self.scol])
-            row[self.ccol] = torso
-            row[self.fcol] = fid
-        else:
-            nk = q[:, NECK]
-            torso = new[:, self.ccol]
-            np.sqrt((nk * nk).sum(axis=1), out=torso)
-            if not float(torso.min()) > 1e-9:
-                return None
-            s = new[:, self.scol]
-            np.multiply(torso, self.a, out=s)
-            s += ring[:, 4, self.scol] * self.b
-            new[:, self.fcol] = fid
-        if self.angles:
-            filled = last if complete else np.where(unseen, last[:, HIP:HIP + 1], last)
-            new[:, self.acol:self.acol + N_ANGLES] = _angles(filled)
-        ring[:, :5] = ring[:, 1:]
-        if not view:
-            self.ring[ix] = ring
-        win = ring[:, :5]
-        return self.window(win, n), win[:, 2, self.fcol]
+    def window(self, win: np.ndarray) -> np.ndarray:
+        """Weighted descriptors (float32, as :meth:`~.estimator.BagOfGesturelets.weigh_descriptors`
+        gives) of the centre frames of ``win`` (n, 5, F): :func:`~.descriptor.window_features` on the
+        ring's columns, then the block weights, so the values are the batch descriptor's."""
+        n = len(win)
+        q = win[:, :, :self.nq].reshape(n, 5, 15, self.D)
+        theta = win[:, :, self.acol:self.acol + N_ANGLES] if self.angles else None
+        return self.estimator.weigh_descriptors(window_features(q, win[:, 2, self.scol], theta))
 
     def push_compiled(self, slots: list, poses, take, fid: int, scoring: tuple, can=None):
-        """:meth:`push_slow` and the scoring of the descriptors that are ready, in one compiled call
+        """:meth:`push_numpy` and the scoring of the descriptors that are ready, in one compiled call
         (:func:`.online_kernels.pose_frame`): from the raw poses ``poses`` (n, J, C) of ``slots``
         (``take``: the canonical gather), or, ``poses`` None, from their canonical coordinates ``can``
         (n, 15, D). ``scoring``: the word arrays and the (n, CL + 1) output rows. Returns (ready list,
@@ -540,15 +437,14 @@ class _Rings:
         else:
             ix[:] = slots
         state = (ix, float(fid), self.last, self.count, self.ring, self.scale0, self.cand0, self._layout, self._consts,
-                 _KERNELS, self._arm_j, self._arm_s, self._w64, self._raw, d, ids, ok)
+                 DERIVATIVE_KERNELS, self._arm_j, self._arm_s, self._w64, self._raw, d, ids, ok)
         if poses is not None:
             k = pose_frame(np.ascontiguousarray(poses, dtype=np.float64).reshape(n, -1), take, cbuf, *state, *scoring)
         else:
             k = track_frame(np.ascontiguousarray(can, dtype=np.float64), *state, *scoring)
         return ([True] * n if k == n else ok.tolist()), d[:k], ids[:k], scoring[-1][:k]
 
-    # -- the general path --------------------------------------------------------------------------
-    def push_slow(self, slots: list, can: np.ndarray, fid: int):
+    def push_numpy(self, slots: list, can: np.ndarray, fid: int):
         """Push the newest canonical coordinates ``can`` (n, 15, D) of ``slots`` (any state).
         Returns the mask of slots that have a descriptor now, their descriptors and frame ids."""
         n = len(slots)
@@ -561,14 +457,14 @@ class _Rings:
         ring_state = self.ring[ix, 4]
         cand = np.where(has, ring_state[:, self.ccol], self.cand0[ix])
         s = np.where(has, ring_state[:, self.scol], self.scale0[ix])
-        c = _scale_candidate(last, seen, self.cfg.scale)
+        c = scale_measurement(last, seen, self.cfg.scale)
         cand = np.where(np.isnan(c), cand, c)
         s = np.where(np.isnan(s), cand, s)
         s = self.a * cand + (1.0 - self.a) * s
         self.cand0[ix] = cand
         self.scale0[ix] = s
         if np.isnan(last[..., 0]).any():
-            filled = _fallback(last)
+            filled = fill_unseen(last)
             valid = ~np.isnan(s) & ~np.isnan(filled[..., 0]).any(axis=1)
         else:  # every joint known: nothing to fill
             filled = last
@@ -581,9 +477,9 @@ class _Rings:
         f = filled[vi]
         ring = self.ring[vs]
         new = ring[:, 5]
-        new[:, :self.nq] = (f - f[:, HIP:HIP + 1] * _NOT_HIP).reshape(len(vi), -1)
+        new[:, :self.nq] = hip_centred(f).reshape(len(vi), -1)
         if self.angles:
-            new[:, self.acol:self.acol + N_ANGLES] = _angles(f)
+            new[:, self.acol:self.acol + N_ANGLES] = joint_angles(f)
         new[:, self.scol] = s[vi]
         new[:, self.ccol] = cand[vi]
         new[:, self.fcol] = fid
@@ -594,21 +490,12 @@ class _Rings:
             ring[first, :5] = new[first][:, None]
         self.ring[vs] = ring
         self.count[vs] = np.minimum(c0 + 1, 3)
-        if self.fast_scale:  # steady: two valid frames, the neck and the hip centre seen
-            lv = last[vi, :, 0]
-            ok = (c0 + 1 >= 2) & ~np.isnan(lv[:, NECK]) & ~np.isnan(lv[:, HIP])
-            complete = ~np.isnan(lv).any(axis=1)
-            for slot, o, c in zip(vs.tolist(), ok.tolist(), complete.tolist()):
-                if o:
-                    self.steady.add(slot)
-                if c:
-                    self.complete.add(slot)
         r = c0 + 1 >= 3  # the frame two back has its t+2 neighbour now
         if not r.any():
             return ready, None, None
         ready[vi[r]] = True
         win = ring[r, :5]
-        return ready, self.window(win, len(win)), win[:, 2, self.fcol]
+        return ready, self.window(win), win[:, 2, self.fcol]
 
     def flush(self, slot: int):
         """Descriptors and frame ids of a track's last (up to two) frames, padding with its last
@@ -620,7 +507,7 @@ class _Rings:
         rows, ids = [], []
         for _ in range(n):
             ring[:, :-1] = ring[:, 1:].copy()
-            rows.append(self.window(ring, 1))
+            rows.append(self.window(ring))
             ids.append(ring[0, 2, self.fcol])
         return np.concatenate(rows), np.array(ids)
 
@@ -672,7 +559,7 @@ class OnlineDetector:
         self._joint_set = js.name
         self._J = js.size
         self._use_3d = bool(est.use_3d)
-        i1, i2 = _pairs(js.name)
+        i1, i2 = canonical_sources(js.name)
         # flat (J·C) indices of both sources' coordinates, then of their scores (one per coordinate)
         self._flat_take = {}
         for C in (3, 4):
@@ -832,36 +719,12 @@ class OnlineDetector:
         return self._check_idle(f, out)
 
     def _push_numpy(self, sl: list, can: np.ndarray, f: int):
-        """The numpy paths (descriptor forms the kernels do not take): steady slots through
-        :meth:`_Rings.push_fast`, the others through :meth:`_Rings.push_slow`. Returns (slots,
+        """:meth:`_Rings.push_numpy` (descriptor forms the kernels do not take). Returns (slots,
         descriptors, frame ids, None) of the descriptors that are ready, in slot order, or None."""
-        rings = self._rings
-        n = len(sl)
-        steady = rings.steady
-        fast = [i for i, s in enumerate(sl) if s in steady]
-        slow = [i for i, s in enumerate(sl) if s not in steady] if len(fast) < n else []
-        parts = []
-        if fast:
-            fs = sl if not slow else [sl[i] for i in fast]
-            res = rings.push_fast(_as_index(fs), len(fs), can if not slow else can[fast], f,
-                                  rings.complete.issuperset(fs), not f & 7)
-            if res is None:  # a frame the short path cannot take: all through the general one
-                slow = list(range(n))
-            else:
-                parts.append((fs, res[0], res[1]))
-        if slow:
-            ss = [sl[i] for i in slow]
-            ready, d, fids = rings.push_slow(ss, can[slow] if len(slow) < n else can, f)
-            if d is not None:
-                parts.append(([s for s, r in zip(ss, ready.tolist()) if r], d, fids))
-        if not parts:
+        ready, d, fids = self._rings.push_numpy(sl, can, f)
+        if d is None:
             return None
-        if len(parts) == 2:  # one product for all, in slot order (as the rows come when all is slow)
-            rs = parts[0][0] + parts[1][0]
-            order = sorted(range(len(rs)), key=rs.__getitem__)
-            parts = [([rs[i] for i in order], np.concatenate([parts[0][1], parts[1][1]])[order],
-                      np.concatenate([parts[0][2], parts[1][2]])[order])]
-        return parts[0] + (None,)
+        return [s for s, r in zip(sl, ready.tolist()) if r], d, fids, None
 
     def _check_idle(self, f: int, out: list) -> list[Detection]:
         """Every quarter of ``max_idle_frames``: drop the tracks not seen for longer (their last
@@ -897,14 +760,6 @@ class OnlineDetector:
         for t in list(self._slots):
             out += self.drop_track(t)
         return out
-
-
-def _as_index(slots: list):
-    """A slice for an ascending contiguous run of slots (numpy then works on views), else an array."""
-    a, b = slots[0], slots[-1]
-    if b - a == len(slots) - 1 and (len(slots) < 3 or all(y - x == 1 for x, y in zip(slots, slots[1:]))):
-        return slice(a, b + 1)
-    return np.asarray(slots)
 
 
 _warming = [0]  # warm-ups running (several apps may share a process)

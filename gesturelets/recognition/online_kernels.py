@@ -3,15 +3,15 @@ push of a track's frame into its descriptor ring (forward fill, scale, fall-back
 weighted descriptor and its soft-assigned word-table terms, for all tracks of a frame in one call.
 
 Why compiled: the per-frame work is a few hundred floating-point operations on arrays of 15 joints,
-and in numpy each of its ~40 calls costs more than its arithmetic (the numpy paths in :mod:`.online`,
-kept for the other descriptor forms, show the steps). The operations are the batch ones, in the
-batch order:
+and in numpy each of its ~40 calls costs more than its arithmetic. The same steps in numpy
+(:meth:`.online._Rings.push_numpy`) serve the descriptor forms these kernels do not implement. The
+operations are the batch ones, in the batch order:
 
 * positions, scale and fall-backs in plain IEEE double arithmetic, nothing fused (as numpy's
   elementwise ufuncs and Python floats do them);
 * the derivative kernels as a sequence of fused multiply-adds over the five window frames, which is
-  how numpy's ``matmul`` (through OpenBLAS) computes ``_KERNELS @ window``; so the descriptors are the
-  batch ones bit for bit on this kind of CPU, and equal to float32 rounding on any;
+  how numpy's ``matmul`` (through OpenBLAS) computes ``DERIVATIVE_KERNELS @ window``; so the
+  descriptors are the batch ones bit for bit on this kind of CPU, and equal to float32 rounding on any;
 * the word distances in float32 like the batch product (the summation order differs, so scores agree
   to float32 rounding, as they already did between one row and many).
 
@@ -75,7 +75,7 @@ def _dist(last, s, j, k):
 def track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts, kernels, arm_joint,
                arm_shoulder, w, raw, out_d, out_fid, ok):
     """Push the canonical joints ``can`` (n, 15, D) of tracks ``slots`` (n,) at frame ``fid``: the
-    operations of :meth:`.online._Rings.push_slow` for one slot at a time, in its order.
+    operations of :meth:`.online._Rings.push_numpy` for one slot at a time, in its order.
 
     Per slot: ``last`` (cap, 15, D) the forward-filled joints; ``count`` the valid frames pushed
     (at most 3); ``ring`` (cap, 6, F) the last five valid frames and a scratch row, each
@@ -101,7 +101,7 @@ def track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts
             if can[i, j, 0] == can[i, j, 0]:
                 for c in range(D):
                     last[s, j, c] = can[i, j, c]
-        # the scale measurement, as descriptor._scale_candidate
+        # the scale measurement, as descriptor.scale_measurement
         m = _dist(last, s, NECK, HIP)
         if m != m:
             m = _dist(last, s, L_SHOULDER, R_SHOULDER) * shoulder_ratio
@@ -119,7 +119,7 @@ def track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts
         sc = a * cand + b * sc
         cand0[s] = cand
         scale0[s] = sc
-        # the hip centre never-seen joints sit on, as descriptor._fallback
+        # the hip centre never-seen joints sit on, as descriptor.fill_unseen
         new = ring[s, 5]
         for c in range(D):
             h = last[s, HIP, c]
