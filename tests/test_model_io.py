@@ -183,7 +183,7 @@ def test_default_model_ships():
 
 
 def test_train_model_errors_progress_and_cancel():
-    from gesturelets.recognition.estimator import Cancelled
+    from gesturelets.recognition.cancellation import Cancelled
     from gesturelets.skeletons.sequence_file import SkeletonSequence
 
     clips = generate_clips(2, seed=33, labels=["waving", "clapping"])

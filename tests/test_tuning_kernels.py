@@ -151,7 +151,7 @@ def _dense_cover(runs, n, C, lead, tail):
 
 
 def test_the_tuning_coverage_equals_marking_every_frame():
-    from gesturelets.recognition.estimator import _cover
+    from gesturelets.recognition.tuning import _cover
 
     rng = np.random.default_rng(3)
     for _ in range(60):

@@ -23,6 +23,8 @@ import zipfile
 from pathlib import Path
 from typing import Any, Callable
 
+from gesturelets.recognition.cancellation import Cancelled
+
 log = logging.getLogger("gesturelets.worker")
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm")
@@ -34,10 +36,6 @@ SKELETON_FORMATS = {
 }
 MAX_ZIP_MEMBERS = 100_000
 MAX_ZIP_UNPACKED = 2 * 1024 ** 3
-
-
-class Cancelled(Exception):
-    pass
 
 
 class TaskError(Exception):
@@ -329,7 +327,7 @@ def run(task: str, payload: dict, conn, cancel_event) -> None:
         result = TASKS[task](payload, rep)
         conn.send(("done", result))
     except BaseException as e:  # noqa: BLE001 - everything goes back to the server as a message
-        if isinstance(e, Cancelled) or type(e).__name__ == "Cancelled":  # ours or the recogniser's
+        if isinstance(e, Cancelled):
             conn.send(("cancelled", "cancelled"))
             return
         msg = _user_message(e)

@@ -37,13 +37,14 @@ from typing import Callable, Sequence
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 
+from gesturelets.recognition.cancellation import check_cancelled
 from gesturelets.recognition.codebook import Codebook, histogram
 from gesturelets.recognition.descriptor import (DescriptorConfig, apply_weights, block_rms, posture, raw_descriptors,
                                                 weigh, weight_vector)
+from gesturelets.recognition.tuning import first_frames, kadane, learn_thresholds, tune_detector
 from gesturelets.skeletons.joints import get_joint_set, mirror as mirror_poses
 
-__all__ = ["BagOfGesturelets", "Cancelled", "VARIANTS", "kadane", "DEFAULT_WAIT", "PAPER_PARAMS", "learn_thresholds",
-           "tune_detector", "DETECTOR_TUNINGS"]
+__all__ = ["BagOfGesturelets", "VARIANTS", "DEFAULT_WAIT", "PAPER_PARAMS", "DETECTOR_TUNINGS"]
 
 VARIANTS = ("neutral", "vanilla", "generated")
 DETECTOR_TUNINGS = ("segments", "events")
@@ -53,32 +54,9 @@ PAPER_PARAMS = dict(normalisation="paper", use_angles=True, alpha=0.8, beta=0.4,
                     neighbours=2, weight_factor=3.0, arm_weight=0.0, part_histograms=0, posture_words=0)
 
 
-class Cancelled(RuntimeError):
-    """A long job's ``cancelled()`` callback said stop."""
-
-
-def kadane(scores: np.ndarray) -> tuple[float, int, int]:
-    """Maximum subarray of a 1-D score array: (sum, start, end exclusive); (0, 0, 0) if all <= 0."""
-    best, bs, be = 0.0, 0, 0
-    run, rs = 0.0, 0
-    for i, v in enumerate(np.asarray(scores, dtype=np.float64).tolist()):
-        if run <= 0.0:
-            run, rs = v, i
-        else:
-            run += v
-        if run > best:
-            best, bs, be = run, rs, i + 1
-    return best, bs, be
-
-
 def is_negative_label(label: str) -> bool:
     """Labels ``other`` and ``other:...`` (distractors) are negatives unless named in ``labels``."""
     return label == "other" or label.startswith("other:")
-
-
-def _check_callbacks(cancelled):
-    if cancelled is not None and cancelled():
-        raise Cancelled("cancelled")
 
 
 class BagOfGesturelets(ClassifierMixin, BaseEstimator):
@@ -243,7 +221,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     def fit(self, X, y, progress: Callable[[float, str], None] | None = None,
             cancelled: Callable[[], bool] | None = None):
         """Fit on pose arrays ``X`` and labels ``y``. ``progress(fraction, stage)``; ``cancelled()``
-        returning true raises :class:`Cancelled`. Returns self."""
+        returning true raises :class:`~.cancellation.Cancelled`. Returns self."""
         from threadpoolctl import threadpool_limits
 
         # small problems: one BLAS thread (threads only fight each other on a busy machine)
@@ -301,7 +279,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             if self.mirror:
                 raws.append(raw_descriptors(mirror_poses(x, self.joint_set), self.descriptor_config_))
                 owner.append(i)
-            _check_callbacks(cancelled)
+            check_cancelled(cancelled)
         if not raws:
             raise ValueError("no training example shows a body: every joint of every frame is missing "
                              "(or too few joints to measure the body's scale)")
@@ -331,7 +309,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         if int(self.posture_words):
             self.posture_codebook_ = Codebook(int(self.posture_words), self.random_state,
                                               max_fit_samples=int(self.max_codebook_samples)).fit(posture(allv, self.dim_))
-        _check_callbacks(cancelled)
+        check_cancelled(cancelled)
         say(0.45, "histograms")
         assigns = []
         for d, (_, v) in zip(descs, raws):
@@ -378,7 +356,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         say(0.6, "classifiers")
         self.classes_ = np.array(classes)
         self.W_, self.b_ = self._fit_svms(Hs, ya, len(classes))
-        _check_callbacks(cancelled)
+        check_cancelled(cancelled)
         # trimmed-clip recognition head: the same one-vs-all SVMs on square-rooted (Hellinger)
         # histograms, which classify whole clips better (+3 points on MSR Action3D); the detector
         # keeps the linear per-word weights above
@@ -396,7 +374,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         else:
             self.rec_scale_ = 0.0
             self.Wr_, self.br_ = self.W_.astype(np.float64), self.b_.copy()
-        _check_callbacks(cancelled)
+        check_cancelled(cancelled)
 
         # probability model
         lr_classes = list(classes) + ([OTHER] if (ya < 0).any() else [])
@@ -418,7 +396,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.lr_classes_ = np.array(lr_classes)
         self.V_ = (coef * self.hist_scale_).astype(np.float32)
         self.c_ = icpt
-        _check_callbacks(cancelled)
+        check_cancelled(cancelled)
 
         # thresholds learned on streams of held-out scores
         say(0.75, "thresholds")
@@ -510,7 +488,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 truth = np.concatenate([np.full(len(scored[k]), yi[owner[k]]) for k in order])
                 seg = np.concatenate([np.full(len(scored[k]), j) for j, k in enumerate(order)])
                 streams.append((s, truth, seg))
-                _check_callbacks(cancelled)
+                check_cancelled(cancelled)
             thresholds = learn_thresholds(streams, n_classes, float(self.weight_factor))
             for c in np.flatnonzero(~np.isfinite(thresholds)):
                 # a class whose held-out scores never turn positive on its own frames (a handful of
@@ -528,7 +506,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 # a bounded share of the threshold streams: the tuning runs ~100 settings times 13
                 # widenings over every frame it sees (all frames: +1.6 s a fit of 10^5 descriptors)
                 shift, thresholds, extend = tune_detector(
-                    _first_frames(streams, int(self.max_tuning_frames)), thresholds, float(self.weight_factor),
+                    first_frames(streams, int(self.max_tuning_frames)), thresholds, float(self.weight_factor),
                     self.negative_wait_, self.neutral_index_, max_false_rate=float(self.max_false_rate),
                     cancelled=cancelled)
             runs.append((thresholds, shift, extend))
@@ -652,6 +630,8 @@ PROBABILITY_EXAMPLES_PER_CLASS = 600
 # their mirrors) gets 3 a piece; a 10^6-descriptor one would get ~130 000 dense rows and take the
 # SVMs past the training-time budget
 MAX_PART_ROWS = 12_000
+# a stretch of part_histograms is this fraction of its example's length (uniform): see part_histograms
+PART_FRACTIONS = (0.1, 0.3)
 
 
 def part_histograms(assigns, per_example: int, size: int, rng, fractions=None, max_rows: int | None = None):
@@ -694,225 +674,3 @@ def _per_class_subset(y: np.ndarray, per_class: int, rng) -> np.ndarray:
         members = np.flatnonzero(y == c)
         keep.append(members if len(members) <= per_class else rng.choice(members, per_class, replace=False))
     return np.sort(np.concatenate(keep))
-
-
-def learn_thresholds(streams, n_classes: int, weight_factor: float, n_candidates: int = 48) -> np.ndarray:
-    """Per-class thresholds on the running max-subarray sum minimising
-    ``weight_factor · missed segments + false alarms (+ ½ per repeated alarm in one segment)``.
-
-    ``streams``: list of (scores (T, C), truth class per frame (T,), segment id per frame (T,))."""
-    from gesturelets.recognition.tuning_kernels import running_sums, threshold_costs
-
-    streams = [(np.ascontiguousarray(s, dtype=np.float64), np.ascontiguousarray(truth, dtype=np.int64),
-                np.ascontiguousarray(seg, dtype=np.int64)) for s, truth, seg in streams]
-    # candidates: quantiles of the running sum over positive frames
-    runs = [running_sums(s) for s, _, _ in streams]
-    cand = np.zeros((n_classes, n_candidates))
-    for c in range(n_classes):
-        pos = np.concatenate([rs[truth == c, c] for rs, (_, truth, _) in zip(runs, streams)])
-        pos = pos[pos > 0]
-        if len(pos) == 0:
-            cand[c] = np.inf
-            continue
-        q = np.quantile(pos, np.linspace(0.02, 1.0, n_candidates))
-        cand[c] = np.maximum(q, 1e-6)
-    cost = np.zeros((n_classes, n_candidates))
-    for s, truth, seg in streams:
-        cost += threshold_costs(s, truth, seg, cand, float(weight_factor))
-    out = np.zeros(n_classes)
-    for c in range(n_classes):
-        best = np.flatnonzero(cost[c] == cost[c].min())
-        out[c] = cand[c, best[len(best) // 2]]
-    return out
-
-
-def _first_frames(streams, cap: int):
-    """The leading ``cap`` frames of a list of ``(scores, truth, segment)`` streams (all if cap <= 0)."""
-    if cap <= 0:
-        return streams
-    out = []
-    for s, truth, seg in streams:
-        if cap <= 0:
-            break
-        out.append((s[:cap], truth[:cap], seg[:cap]))
-        cap -= len(out[-1][0])
-    return out
-
-
-# a stretch of part_histograms is this fraction of its example's length (uniform): see part_histograms
-PART_FRACTIONS = (0.1, 0.3)
-SHIFT_STEPS = (0.0, 0.15, 0.3, 0.5, 0.75)
-THRESHOLD_STEPS = (0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
-# an event widened backwards / forwards by these fractions of its length (see online.widen)
-LEAD_STEPS = (0.0, 0.2, 0.4, 0.6)
-TAIL_STEPS = (0.0, 0.2, 0.4)
-
-
-def _run_settings(streams, shift, theta, wait: int, neutral_index: int, cancelled=None):
-    """Run the detector's state machine (:class:`~.online.DetectionCore`, compiled for many settings
-    in :func:`~.tuning_kernels.settings_events`) over ``streams`` for ``n`` settings at once: frame
-    scores ``(s + shift[k]) / theta[k]`` against a threshold of 1, which fires exactly where
-    ``s + shift[k]`` crosses ``theta[k]``. Returns per stream its truth and the events
-    ``(setting, class, start, end)`` as an int array, unwidened."""
-    from gesturelets.recognition.tuning_kernels import settings_events
-
-    shift = np.ascontiguousarray(shift, dtype=np.float64)
-    theta = np.ascontiguousarray(theta, dtype=np.float64)
-    out = []
-    for s, truth, _ in streams:
-        _check_callbacks(cancelled)
-        ev = settings_events(np.ascontiguousarray(s, dtype=np.float64), shift, theta, int(wait), int(neutral_index))
-        out.append((truth, ev))
-    return out
-
-
-def _cover(runs, n: int, C: int, lead=None, tail=None):
-    """Frames detected inside / outside each class's segments ``(n, C)`` each, for the events of
-    :func:`_run_settings` widened by ``lead`` / ``tail`` ``(n, C)`` fractions, and the class's
-    positive / negative frame counts ``(C,)``.
-
-    A (setting, class)'s coverage is the union of its events: they are merged into disjoint runs
-    and each run's frames of the class are read off a prefix count of the truth, so the cost grows
-    with the number of events, not with settings × classes × frames (a dense coverage array per
-    stream made this the tuning's largest cost)."""
-    from gesturelets.recognition.online import widen
-
-    tp = np.zeros((n, C))
-    fp = np.zeros((n, C))
-    pos = np.zeros(C)
-    neg = np.zeros(C)
-    for truth, ev in runs:
-        T = len(truth)
-        onehot = truth[None, :] == np.arange(C)[:, None]  # (C, T)
-        in_class = onehot.sum(axis=1)
-        pos += in_class
-        neg += T - in_class
-        if not len(ev):
-            continue
-        k, c, a, b = ev.T
-        if lead is not None:
-            a, b = widen(a, b, lead[k, c], tail[k, c])
-        a, b = np.clip(a, 0, T), np.clip(b, 0, T)
-        keep = b > a
-        k, c, a, b = k[keep], c[keep], a[keep], b[keep]
-        if not len(k):
-            continue
-        # each (setting, class) in its own stretch of one number line, so that one sort and one
-        # running maximum merge every group's intervals at once
-        off = (k * C + c) * (T + 1)
-        order = np.lexsort((a, off))
-        a, b, off = a[order] + off[order], b[order] + off[order], off[order]
-        reach = np.maximum.accumulate(b)
-        first = np.r_[True, a[1:] > reach[:-1]]
-        starts = np.flatnonzero(first)
-        lo = a[starts] - off[starts]
-        hi = reach[np.r_[starts[1:] - 1, len(a) - 1]] - off[starts]
-        g = off[starts] // (T + 1)
-        kk, cc = g // C, g % C
-        prefix = np.concatenate([np.zeros((C, 1), dtype=np.int64), np.cumsum(onehot, axis=1)], axis=1)
-        inside = prefix[cc, hi] - prefix[cc, lo]
-        np.add.at(tp, (kk, cc), inside)
-        np.add.at(fp, (kk, cc), (hi - lo) - inside)
-    return tp, fp, pos, neg
-
-
-def _coverage(streams, shift, theta, wait: int, neutral_index: int, cancelled=None, lead=None, tail=None):
-    """:func:`_cover` of :func:`_run_settings`: the detector's frame coverage per setting and class."""
-    n, C = shift.shape
-    return _cover(_run_settings(streams, shift, theta, wait, neutral_index, cancelled), n, C, lead, tail)
-
-
-def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_index: int = -1,
-                  shift_steps=SHIFT_STEPS, threshold_steps=THRESHOLD_STEPS, max_false_rate: float = 0.02,
-                  lead_steps=LEAD_STEPS, tail_steps=TAIL_STEPS, cancelled=None):
-    """Per-class frame-score shift, threshold and event widening chosen on whole segments.
-
-    The event thresholds of :func:`learn_thresholds` count hits and false alarms, but a hit that
-    covers a fifth of the gesture counts as much as one that covers all of it; and the SVM bias puts
-    the frame score near zero at the gesture's edges, so the maximum subarray (and so the event) is
-    the gesture's middle. Here the detector itself runs over the same held-out training streams for
-    a grid of (shift, threshold) settings — the shift added to every frame score of the class, in
-    units of that class's frame-score spread, the threshold a multiple of the learned one — and its
-    events are widened by a grid of (lead, tail) fractions of their length; each class keeps the
-    setting that minimises the paper's weighted binary error on *frames*,
-    ``weight_factor · missed frames + false-alarm frames`` (both over the class's positive /
-    negative time, as Ward's tpr and tnr are), among those whose false-alarm rate exceeds the
-    untouched detector's by at most ``max_false_rate``. Returns ``(shift (C,), thresholds (C,),
-    extend (C, 2))``; the result is never worse on these streams than no shift, the learned
-    thresholds and no widening.
-    """
-    thresholds = np.asarray(thresholds, dtype=np.float64)
-    C = len(thresholds)
-    allsc = np.concatenate([s for s, _, _ in streams])
-    spread = allsc.std(axis=0) + 1e-9
-    grid = [(a, m) for a in shift_steps for m in threshold_steps]
-    shift = np.array([[a] * C for a, _ in grid]) * spread
-    theta = np.array([[m] * C for _, m in grid]) * thresholds
-    finite = np.isfinite(thresholds)
-    theta = np.where(finite, theta, 1e12)
-    n = len(grid)
-    runs = _run_settings(streams, shift, theta, wait, neutral_index, cancelled)
-    widths = [(lead, tail) for lead in lead_steps for tail in tail_steps]
-    if (0.0, 0.0) not in widths:
-        widths.insert(0, (0.0, 0.0))
-    unwidened = widths.index((0.0, 0.0))
-    cov = [_cover(runs, n, C, np.full((n, C), lead), np.full((n, C), tail)) for lead, tail in widths]
-    tp = np.concatenate([c[0] for c in cov])  # (len(widths) * n, C): widening-major
-    fp = np.concatenate([c[1] for c in cov])
-    pos, neg = cov[0][2], cov[0][3]
-    n_all = len(widths) * n  # setting k: widening k // n, grid point k % n
-    targets = [c for c in range(C) if c != neutral_index and pos[c] > 0]
-    base = unwidened * n + grid.index((0.0, 1.0))
-    # admissible: a false-alarm rate (on the class's negative time) at most max_false_rate above the
-    # untouched detector's. Relative, not absolute: the cross-fit scores come from models fit on half
-    # the data, so their false-alarm rates overstate the final model's by a class-dependent amount
-    # (synthetic bowing: 0.031 here against 0.008 on held-out streams) and an absolute cap froze
-    # exactly the classes that need widening most
-    limit = max_false_rate + fp[base] / np.maximum(neg, 1) + 1e-12
-
-    def cost(tp, fp):  # (n, C) -> (n, C) frame-level weighted error
-        return weight_factor * (1.0 - tp / np.maximum(pos, 1)) * (pos > 0) + fp / np.maximum(neg, 1)
-
-    def penalised(tp, fp):  # cost, plus 1e6 where the false-alarm rate is not admissible
-        return cost(tp, fp) + np.where(fp / np.maximum(neg, 1) > limit, 1e6, 0.0)
-
-    cst = penalised(tp, fp)
-    pick = np.full(C, base)
-    for c in targets:
-        pick[c] = int(np.argmin(cst[:, c] + 1e-9 * np.abs(np.arange(n_all) - base)))
-    if neutral_index >= 0:  # the neutral class: the setting best for the gestures together
-        pick[neutral_index] = int(np.argmin(cst[:, targets].sum(axis=1)))
-    # the per-class picks were measured with the other classes at the same grid point: run every
-    # combination (each class at its pick or untouched) and keep the best admissible one
-    members = targets + ([neutral_index] if neutral_index >= 0 else [])
-    m = len(members)
-    if m <= 6:
-        combos = np.array([[(b >> i) & 1 for i in range(m)] for b in range(2 ** m)], dtype=bool)
-    else:  # many classes: none, all, each alone and all but each
-        eye = np.eye(m, dtype=bool)
-        combos = np.concatenate([np.zeros((1, m), bool), np.ones((1, m), bool), eye, ~eye])
-    chosen = np.tile(np.full(C, base), (len(combos), 1))
-    for i, c in enumerate(members):
-        chosen[combos[:, i], c] = pick[c]
-    g_of = np.arange(n_all) % n
-    cand_shift = shift[g_of[chosen], np.arange(C)]
-    cand_theta = theta[g_of[chosen], np.arange(C)]
-    # a class's widening changes only its own coverage: given each combination's state machine,
-    # every class takes its best admissible widening
-    n2 = len(combos)
-    runs2 = _run_settings(streams, cand_shift, cand_theta, wait, neutral_index, cancelled)
-    per_width = []
-    for lead, tail in widths:
-        tp2, fp2, _, _ = _cover(runs2, n2, C, np.full((n2, C), lead), np.full((n2, C), tail))
-        per_width.append(penalised(tp2, fp2))
-    per_width = np.stack(per_width)  # (widths, combos, C)
-    best_w = np.argmin(per_width - 1e-9 * (np.arange(len(widths)) == unwidened)[:, None, None], axis=0)
-    best = np.take_along_axis(per_width, best_w[None], axis=0)[0]
-    total = best[:, targets].sum(axis=1)
-    total[0] = min(total[0], 1e5)  # the untouched detector is always admissible
-    k = int(np.argmin(total))
-    out_theta = np.where(finite, cand_theta[k], thresholds)
-    ext = np.array([widths[w] for w in best_w[k]], dtype=np.float64)
-    if neutral_index >= 0:
-        ext[neutral_index] = 0.0  # never emitted
-    return cand_shift[k], out_theta, ext

@@ -32,7 +32,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from gesturelets.recognition.estimator import Cancelled
+from gesturelets.recognition.cancellation import Cancelled
 from gesturelets.recognition.live import estimator_of, recording_reader
 from gesturelets.skeletons.joints import to_canonical
 from gesturelets.skeletons.sequence_file import SkeletonSequence
@@ -40,7 +40,7 @@ from gesturelets.recognition.ward import (NEGATIVE_RATES, NEGATIVE_TYPES, POSITI
                    rates_from_counts)
 
 __all__ = ["evaluate_recognition", "evaluate_streams", "evaluate_continuous", "bootstrap_intervals",
-           "format_annex_table", "plot_pies", "Cancelled"]
+           "format_annex_table", "plot_pies"]
 
 INTERVAL_RESAMPLES = 1000
 _POSITIVE = [SEGMENT_TYPES.index(k) for k in POSITIVE_TYPES]

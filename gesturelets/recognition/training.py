@@ -7,11 +7,11 @@ from collections import Counter
 from typing import Callable, Iterable
 
 
-from gesturelets.recognition.estimator import BagOfGesturelets, Cancelled
+from gesturelets.recognition.estimator import BagOfGesturelets
 from gesturelets.recognition.model_io import GestureModel
 from gesturelets.skeletons.sequence_file import SkeletonSequence
 
-__all__ = ["train_model", "examples_from_sequences", "Cancelled", "PARAM_NAMES"]
+__all__ = ["train_model", "examples_from_sequences", "PARAM_NAMES"]
 
 PARAM_NAMES = tuple(BagOfGesturelets().get_params())
 
@@ -35,7 +35,7 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
 
     ``params``: estimator parameters (see :data:`PARAM_NAMES`; unknown names are an error;
     ``joint_set`` defaults to the sequences' own). ``progress(done, total)`` is called with
-    ``total = 1.0``; ``cancelled()`` returning true raises :class:`Cancelled`.
+    ``total = 1.0``; ``cancelled()`` returning true raises :class:`~.cancellation.Cancelled`.
     Raises ``ValueError`` for an empty training set, a requested label with no examples, etc."""
     params = dict(params or {})
     unknown = set(params) - set(PARAM_NAMES)

@@ -1,6 +1,6 @@
 """The detector tuning's loops, compiled (numba): the running maximum-subarray sums of a stream, the
-event-threshold costs of :func:`~.estimator.learn_thresholds`, and :class:`~.online.DetectionCore`'s
-state machine for many settings at once (:func:`~.estimator.tune_detector`).
+event-threshold costs of :func:`~.tuning.learn_thresholds`, and :class:`~.online.DetectionCore`'s
+state machine for many settings at once (:func:`~.tuning.tune_detector`).
 
 Why compiled: each of these walks every frame of the tuning streams (tens of thousands) through a
 few comparisons per class and setting; as Python loops they were most of a training's Python time
