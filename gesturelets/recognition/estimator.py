@@ -4,7 +4,8 @@
 labels. Training:
 
 1. gesturelet descriptors of every example and of its left/right mirror (``mirror``);
-2. block RMS (the ``"rms"`` form) and a k-means codebook of ``codebook_size`` words;
+2. block RMS (the ``"rms"`` form) and a k-means codebook of ``codebook_size`` words, plus a small
+   codebook of posture words (``posture_words``);
 3. soft-binned (``neighbours`` nearest words) L1 histograms per example → one linear SVM per class
    (one-vs-all; examples of no target class are negatives for all) → per-word class weights;
    a frame's class score is its soft-assigned word weights plus the SVM bias, so the mean score of a
@@ -12,15 +13,11 @@ labels. Training:
    the detector's SVMs also train on ``part_histograms`` histograms of short stretches of each
    example (:func:`part_histograms`), so that the frame scores rise over every part of a gesture,
    not only over a whole one; the trimmed-clip recognition head trains on whole examples only;
-4. per-class thresholds on the running maximum-subarray sum, minimising
-   ``weight_factor · missed + false alarms`` on *streams* built from the training examples
-   (concatenated in random order, negatives included), with scores from a 2-fold cross-fit so the
-   thresholds see held-out scores; then (``detector_tuning="segments"``, the default) the detector
-   itself is run over those streams for a grid of per-class frame-score shifts, thresholds and
-   event widenings (``extend_``: the part of a gesture before and after its best-scoring frames),
-   and each class keeps the setting with the least weighted binary error on *frames* (missed
-   gesture time vs false-alarm time, as Ward's metrics count them) that adds at most
-   ``max_false_rate`` false-alarm time to the untouched detector's — see :func:`tune_detector`;
+4. the detector's tuning (:mod:`.tuning`) on *streams* built from the training examples
+   (concatenated in random order, negatives included) with scores from a cross-fit, so that it
+   sees held-out scores: per-class thresholds on the running maximum-subarray sum, then
+   (``detector_tuning="segments"``, the default) per-class frame-score shifts, thresholds and event
+   widenings chosen by running the detector itself;
 5. a multinomial logistic regression on histograms gives each detection's probability.
 
 Variants: ``vanilla`` fires when the running sum crosses the threshold; ``generated`` adds mixing
@@ -28,7 +25,9 @@ histograms (the end of one example joined to the start of another) as negatives 
 ``negative_wait`` consecutive negative frame scores before emitting, so an event ends where the
 gesture ends; ``neutral`` trains a neutral class (the ``neutral_label`` examples and every
 non-target label) whose detection resets all detectors, and emits when the score has turned
-negative (``negative_wait``, default 2).
+negative (``negative_wait``).
+
+Why each default is what it is, with the measurements: ``docs/method.md``.
 """
 from __future__ import annotations
 
@@ -60,21 +59,121 @@ def is_negative_label(label: str) -> bool:
 
 
 class BagOfGesturelets(ClassifierMixin, BaseEstimator):
-    """Defaults are the best measured here (rms form, no angle block, alpha 3, beta 1.5, the arm
-    block weighted 1.5, K 1000, 128 posture words with 0.15 of each frame's vote) with the paper's
-    m = 2 (m = 8 classifies trimmed clips better: 0.92 against 0.90 on MSR Action3D, at the same
-    online cost, but gave synthetic streams no clear gain); the paper's are ``PAPER_PARAMS`` (unit
-    norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3, whole clips, no
-    posture words).
+    """Bag-of-gesturelets gesture recogniser and online detector.
 
-    Posture words (``posture_words``, ``posture_weight``): a second codebook over
-    :func:`~.descriptor.posture` alone; each frame votes for its m nearest main words and its m
-    nearest posture words, whose bins follow the main ones in every histogram and word table. The
-    detector's SVMs read both; the trimmed-clip recognition head the main words only. A weight of
-    0.15 kept the synthetic bowing gain of 0.3 (tpr 0.83 against 0.71 without) and cost real MSR
-    Action3D arm gestures less (high arm wave 0.84 and hand clap 0.87 over three seeds, against 0.79
-    and 0.82 with 0.3 and 0.85 and 0.90 without); the shipped synthetic model uses 0.3 (fewer false
-    alarms on synthetic streams: 1.7 against 2.0 a minute)."""
+    Defaults are the best measured here (``docs/method.md``); the paper's are :data:`PAPER_PARAMS`
+    (unit norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3, whole
+    clips, no posture words).
+
+    Parameters
+    ----------
+    variant : {"neutral", "vanilla", "generated"}, default="neutral"
+        How events are emitted (module docstring): at the threshold crossing (``vanilla``), or once
+        the score has been negative ``negative_wait`` frames, with mixing histograms as negatives
+        (``generated``) or a neutral class that resets every detector (``neutral``).
+    alpha, beta, gamma : float, default=3.0, 1.5, 1.0
+        Weights of the velocity, acceleration and joint-angle velocity blocks (paper: 0.8, 0.4, 1).
+    codebook_size : int, default=1000
+        Words K of the k-means codebook.
+    neighbours : int, default=2
+        Soft binning: each frame votes for its m nearest words (and m nearest posture words).
+    weight_factor : float, default=3.0
+        Weight of a missed gesture against a false alarm in the thresholds and the tuning.
+    normalisation : {"rms", "paper"}, default="rms"
+        ``rms``: each block divided by its training RMS, then weighted; ``paper``: one unit norm.
+    use_angles : bool, default=False
+        Add the joint-angle velocity block.
+    scale : {"torso", "height"}, default="torso"
+        The body scale positions and derivatives are divided by.
+    use_3d : bool, default=False
+        Camera-space input: use x, y, z instead of the pinhole projection.
+    negative_wait : int or None, default=None
+        Frames of negative score before an armed detection is emitted; None: the variant's
+        (:data:`DEFAULT_WAIT`).
+    svm_c : float, default=1.0
+        ``C`` of the one-vs-all linear SVMs.
+    mirror : bool, default=True
+        Also train on each example's left/right mirror (off for data where the side matters).
+    joint_set : str, default="coco17"
+        Joint set of the poses (``"canonical"`` takes canonical poses).
+    labels : sequence of str or None, default=None
+        Target gestures; other labels become negatives (the neutral class of ``neutral``). None:
+        every label but ``neutral_label`` and ``other`` / ``other:...``.
+    neutral_label : str, default="neutral"
+        The label of standing still.
+    threshold_streams : int, default=2
+        Streams per draw of the tuning streams.
+    random_state : int or None, default=0
+        Seeds the codebooks, the cross-fit folds, the stream draws and the part histograms.
+    max_codebook_samples : int, default=60000
+        k-means fits on at most this many descriptors.
+    block_clip : float or None, default=None
+        ``rms`` form: cap each block's norm at this many times its training RMS.
+    max_threshold_frames : int, default=40000
+        Frames of each tuning stream (a random subset of the examples; 0: all).
+    recognition_head : {"sqrt", "linear"}, default="sqrt"
+        Trimmed-clip classifier: SVMs on square-rooted histograms of the main words, or the
+        detector's SVMs (the mean frame score).
+    detector_tuning : {"segments", "events"}, default="segments"
+        ``segments``: per-class frame-score shift, threshold and event widening chosen by running the
+        detector on the tuning streams (:func:`~.tuning.tune_detector`); ``events``: thresholds from
+        hit / false-alarm counts only (:func:`~.tuning.learn_thresholds`).
+    max_tuning_frames : int, default=12000
+        Frames of the tuning streams the ``segments`` tuning runs the detector over.
+    max_false_rate : float, default=0.02
+        ``segments`` tuning: the most false-alarm time (a fraction of the streams' negative time) a
+        class may add over the untuned detector's.
+    arm_weight : float, default=1.5
+        Weight of the arm block (elbows and wrists relative to their shoulder); 0 drops it.
+    cross_fit_folds : int, default=2
+        Folds of the cross-fit that gives the tuning held-out frame scores.
+    tuning_repeats : int, default=6
+        Draws of the tuning streams; thresholds, shifts and widenings are their means.
+    part_histograms : int, default=3
+        Histograms of random stretches (10-30 % of its frames) of each example the detector's SVMs
+        also train on; 0: whole examples only.
+    posture_words : int, default=128
+        Words of the posture codebook (:func:`~.descriptor.posture`: the neck over the shoulder
+        width), whose bins follow the main words' in every histogram and word table; 0: none.
+    posture_weight : float, default=0.15
+        The share of each frame's vote that goes to its posture words.
+
+    Attributes
+    ----------
+    classes_ : ndarray of str, shape (C,)
+        The detector's classes: the target gestures, then the neutral class where there is one.
+    descriptor_config_ : DescriptorConfig
+        The descriptor's joint set, scale and angle block.
+    dim_ : int
+        Coordinates per joint (2, or 3 with ``use_3d`` on camera-space poses).
+    rms_ : ndarray, shape (5,)
+        Training RMS of the P, dP, d²P, dΘ and arm blocks.
+    codebook_, posture_codebook_ : Codebook, Codebook or None
+        The main words and the posture words (None when ``posture_words`` is 0).
+    n_words_ : int
+        Histogram bins: the main words, then the posture words.
+    hist_scale_ : float
+        Histograms are multiplied by this (1 / their median norm) before the SVMs.
+    W_, b_ : ndarray, shape (C, n_words_) float32 and (C,)
+        Per-word class weights of the detector's SVMs (times ``hist_scale_``) and the biases,
+        ``frame_shift_`` included: a frame's class score is its soft-assigned rows of ``W_`` plus ``b_``.
+    Wr_, br_, rec_scale_ : ndarray, ndarray, float
+        The trimmed-clip recognition head (``decision_function``).
+    lr_classes_, V_, c_ : ndarray, ndarray (L, n_words_) float32, ndarray (L,)
+        The probability model: its classes (``classes_``, plus ``"_other"`` where negatives exist),
+        per-word weights and intercepts.
+    word_table_ : ndarray, shape (n_words_, C + L) float32
+        ``W_`` and ``V_`` side by side: what a frame's words add up to.
+    negative_wait_, neutral_index_ : int, int
+        Frames of negative score before emitting; the neutral class's index (-1: none).
+    thresholds_, frame_shift_, extend_ : ndarray (C,), (C,), (C, 2)
+        Per class: the threshold on the running maximum-subarray sum, the frame-score shift and the
+        event widening (lead, tail: fractions of its length) the tuning chose.
+    untuned_classes_ : list of str
+        Classes whose held-out scores gave no threshold (a fallback from their training examples).
+    training_summary_ : dict
+        Counts and tuning results, stored in the model file.
+    """
 
     def __init__(self, variant: str = "neutral", alpha: float = 3.0, beta: float = 1.5, gamma: float = 1.0,
                  codebook_size: int = 1000, neighbours: int = 2, weight_factor: float = 3.0,
@@ -301,10 +400,8 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         allv = np.concatenate([d[v] for d, (_, v) in zip(descs, raws)])
         self.codebook_ = Codebook(int(self.codebook_size), self.random_state,
                                   max_fit_samples=int(self.max_codebook_samples)).fit(allv)
-        # posture words: a second, small codebook of the body's shape alone (see descriptor.posture),
-        # so that a held bow, which the main words barely tell from standing, has words of its own
-        # without taking the main codebook's resolution from the arms (one codebook over both blocks
-        # cost drinking 0.06 of tpr on validation streams)
+        # posture words: a second, small codebook of the body's shape alone (descriptor.posture), so a
+        # held bow gets words of its own without taking the main words' resolution from the arms
         self.posture_codebook_ = None
         if int(self.posture_words):
             self.posture_codebook_ = Codebook(int(self.posture_words), self.random_state,
@@ -357,13 +454,11 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.classes_ = np.array(classes)
         self.W_, self.b_ = self._fit_svms(Hs, ya, len(classes))
         check_cancelled(cancelled)
-        # trimmed-clip recognition head: the same one-vs-all SVMs on square-rooted (Hellinger)
-        # histograms, which classify whole clips better (+3 points on MSR Action3D); the detector
-        # keeps the linear per-word weights above
+        # trimmed-clip recognition head: SVMs on square-rooted (Hellinger) histograms classify whole
+        # clips better; the detector keeps the linear per-word weights above
         if self.recognition_head == "sqrt":
-            # the main words only: posture words are for telling a held bow from standing still in a
-            # stream; on whole trimmed clips they only add noise (MSR Action3D cross-subject 0.887
-            # with them, 0.902 without, three seeds)
+            # the main words only: posture words tell a held bow from standing still in a stream; on
+            # whole trimmed clips they only add noise
             R = np.sqrt(H[whole][:, :self.codebook_.size])
             nr = np.median(np.linalg.norm(R, axis=1))
             self.rec_scale_ = float(1.0 / nr) if nr > 0 else 1.0
@@ -447,10 +542,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         untuned classes).
 
         Why repeats: the tuning sees a random share of the training streams (``max_tuning_frames``),
-        and which share it sees moved a gesture's tpr on validation streams by up to 0.11 for the
-        same codebook. Over five seeds on validation streams, six draws against two: bowing tpr
-        0.601 -> 0.619, drinking 0.680 -> 0.702, the others within 0.005, false alarms per minute
-        2.57 -> 1.95; a draw costs well under a second now that its loops are compiled."""
+        and which share moved a gesture's tpr by up to 0.11 (``docs/method.md``)."""
         n_classes = len(self.classes_)
         n_ex = int(owner.max()) + 1
         # k-fold cross-fit over original examples (a mirror goes with its original), per class

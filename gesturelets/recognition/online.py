@@ -348,11 +348,9 @@ class _Rings:
     newest frame are the slot's EMA state. :meth:`window` gives the descriptor of a window's centre
     frame (:func:`~.descriptor.window_features`).
 
-    Two ways to push a frame, one state: the usual descriptor (``compiled``: weighted blocks, no joint
-    angles, the torso as scale) goes through :meth:`push_compiled` (:mod:`.online_kernels`), because
-    per-call numpy overhead was most of the per-frame cost; the other descriptor forms (joint angles,
-    the paper's unit norm, capped blocks, the height scale), which the kernels do not implement, go
-    through :meth:`push_numpy`, built from the batch functions of :mod:`.descriptor`."""
+    Two ways to push a frame into this one state (why: the module docstring): :meth:`push_compiled`
+    for the usual descriptor (``compiled``), :meth:`push_numpy` for the other forms (joint angles,
+    the paper's unit norm, capped blocks, the height scale)."""
 
     def __init__(self, est, capacity: int = 8):
         cfg = est.descriptor_config_

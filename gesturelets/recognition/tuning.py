@@ -200,11 +200,8 @@ def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_
     n_all = len(widths) * n  # setting k: widening k // n, grid point k % n
     targets = [c for c in range(C) if c != neutral_index and pos[c] > 0]
     base = unwidened * n + grid.index((0.0, 1.0))
-    # admissible: a false-alarm rate (on the class's negative time) at most max_false_rate above the
-    # untouched detector's. Relative, not absolute: the cross-fit scores come from models fit on half
-    # the data, so their false-alarm rates overstate the final model's by a class-dependent amount
-    # (synthetic bowing: 0.031 here against 0.008 on held-out streams) and an absolute cap froze
-    # exactly the classes that need widening most
+    # admissible: at most max_false_rate more false-alarm time than the untouched detector's; relative
+    # because the cross-fit's false-alarm rates overstate the final model's by a class-dependent amount
     limit = max_false_rate + fp[base] / np.maximum(neg, 1) + 1e-12
 
     def cost(tp, fp):  # (n, C) -> (n, C) frame-level weighted error
