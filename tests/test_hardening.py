@@ -544,14 +544,14 @@ def test_the_auth_matrix_covers_every_operation(server_factory):
     assert WRONG != srv.token
 
 
-def test_the_readme_lists_every_setting():
+def test_the_settings_table_lists_every_setting():
+    """docs/service.md's table (the README links to it) names every setting."""
     from conftest import REPO
     from gesturelets.app.settings import Settings
 
-    readme = (REPO / "README.md").read_text()
-    missing = [f"GESTURE_{name.upper()}" for name in Settings.model_fields
-               if f"`GESTURE_{name.upper()}`" not in readme and f"GESTURE_{name.upper()}`," not in readme]
-    assert not missing, f"settings missing from the README's table: {missing}"
+    table = (REPO / "docs" / "service.md").read_text()
+    missing = [f"GESTURE_{name.upper()}" for name in Settings.model_fields if f"`GESTURE_{name.upper()}`" not in table]
+    assert not missing, f"settings missing from the table in docs/service.md: {missing}"
 
 
 def test_a_killed_server_leaves_no_lock_and_a_whole_database(server_factory, tmp_path):
