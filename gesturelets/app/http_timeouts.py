@@ -3,8 +3,9 @@
 uvicorn closes an idle keep-alive connection, but a client that connects and then sends nothing, or
 half a request line, holds its connection (and a file descriptor) for ever: a few hundred of them and
 the service cannot accept anyone else. Here every connection must complete a request's headers within
-``timeout_s`` of connecting or of the previous response; otherwise it gets a 408 and is closed. The
-body is not under this deadline (uploads take as long as they take).
+``timeout_s`` of connecting or of the previous response; otherwise it is closed, with a 408 when part
+of a request had come (an idle connection is just closed, as a keep-alive one would be). The body is
+not under this deadline (uploads take as long as they take).
 """
 from __future__ import annotations
 
@@ -28,12 +29,14 @@ def header_timeout_protocol(timeout_s: float) -> type[asyncio.Protocol]:
     class HeaderDeadlineProtocol(base):  # type: ignore[misc, valid-type]
         _header_timer: asyncio.TimerHandle | None = None
         _timed_cycle: object | None = None
+        _started = False  # bytes of a request arrived since the last response
 
         def connection_made(self, transport):  # noqa: ANN001 - uvicorn's signature
             super().connection_made(transport)
             self._arm()
 
         def data_received(self, data: bytes) -> None:
+            self._started = True
             super().data_received(data)
             if self.transport.get_protocol() is not self:  # upgraded to a WebSocket
                 self._disarm()
@@ -43,6 +46,7 @@ def header_timeout_protocol(timeout_s: float) -> type[asyncio.Protocol]:
 
         def on_response_complete(self) -> None:
             super().on_response_complete()
+            self._started = False
             if not self.transport.is_closing():
                 self._arm()  # the next request's headers (uvicorn's keep-alive timeout also applies)
 
@@ -63,6 +67,9 @@ def header_timeout_protocol(timeout_s: float) -> type[asyncio.Protocol]:
             self._header_timer = None
             if self.transport.is_closing() or (self.cycle is not None and not self.cycle.response_complete):
                 return  # closed, or serving a (pipelined) request whose headers did arrive
+            if not self._started:
+                self.transport.close()
+                return
             body = f"request headers not received within {timeout_s:g} s (GESTURE_HEADER_TIMEOUT_S)".encode()
             self.transport.write(b"HTTP/1.1 408 Request Timeout\r\ncontent-type: text/plain; charset=utf-8\r\n"
                                  b"connection: close\r\ncontent-length: " + str(len(body)).encode() + b"\r\n\r\n"
