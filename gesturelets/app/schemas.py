@@ -1,16 +1,38 @@
-"""Request and response models of the REST API (separate from the storage rows)."""
+"""Request and response models of the REST API (separate from the storage records they are made
+from: ``Model.of(record)``)."""
 from __future__ import annotations
 
+from dataclasses import asdict
 from datetime import datetime, timezone
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+if TYPE_CHECKING:
+    from gesturelets.app.storage import (ClipRecord, DatasetRecord, EvaluationRecord, EventRecord, JobRecord,
+                                         ModelRecord)
 
 JobKind = Literal["extract", "train", "evaluate"]
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 ClipState = Literal["pending", "extracting", "ready", "failed"]
 Split = Literal["train", "test"]
 Label = Field(min_length=1, max_length=100, pattern=r"\S")
+#: a random seed: numpy takes 0 .. 2**32 - 1
+SEED_MAX = 2 ** 32 - 1
+
+
+def _stripped(v: str | None) -> str | None:
+    if isinstance(v, str):
+        v = v.strip()
+        if not v:
+            raise ValueError("must not be blank")
+    return v
+
+
+def _name(default: Any = ..., what: str = "name") -> Any:
+    """A display name: 1-200 characters, not all spaces (stored without the spaces around it)."""
+    return Field(default, min_length=1, max_length=200, description=f"{what} (not blank; spaces around it are "
+                                                                       f"dropped)")
 
 
 def ts(v: float | None) -> datetime | None:
@@ -61,10 +83,10 @@ class Job(BaseModel):
     updated_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Job":
-        return cls(id=row["id"], kind=row["kind"], state=row["state"], progress=min(max(row["progress"], 0.0), 1.0),
-                   message=row["message"] or "", error=row["error"], result=row["result"],
-                   target_id=row.get("target_id"), created_at=ts(row["created_at"]), updated_at=ts(row["updated_at"]))
+    def of(cls, job: JobRecord) -> "Job":
+        return cls(id=job.id, kind=job.kind, state=job.state, progress=min(max(job.progress, 0.0), 1.0),
+                   message=job.message or "", error=job.error, result=job.result,
+                   target_id=job.target_id, created_at=ts(job.created_at), updated_at=ts(job.updated_at))
 
 
 class Clip(BaseModel):
@@ -86,12 +108,17 @@ class Clip(BaseModel):
     created_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Clip":
-        return cls(id=row["id"], name=row["name"], kind=row["kind"], state=row["state"],
-                   progress=min(max(row["progress"] or 0.0, 0.0), 1.0), error=row["error"], frames=row["frames"],
-                   fps=row["fps"], width=row["width"], height=row["height"], joint_set=row["joint_set"],
-                   tracks=row["tracks"] or [], has_video=bool(row["has_video"]), segments=len(row["segments"] or []),
-                   job_id=row["job_id"], created_at=ts(row["created_at"]))
+    def of(cls, clip: ClipRecord) -> "Clip":
+        return cls(id=clip.id, name=clip.name, kind=clip.kind, state=clip.state,
+                   progress=min(max(clip.progress or 0.0, 0.0), 1.0), error=clip.error, frames=clip.frames,
+                   fps=clip.fps, width=clip.width, height=clip.height, joint_set=clip.joint_set,
+                   tracks=clip.tracks or [], has_video=clip.has_video, segments=len(clip.segments or []),
+                   job_id=clip.job_id, created_at=ts(clip.created_at))
+
+
+class MediaLink(BaseModel):
+    url: str = Field(description="path with ?exp=&sig=: plays without the token until expires_at")
+    expires_at: datetime
 
 
 class ClipUpload(BaseModel):
@@ -125,14 +152,18 @@ class DatasetClip(BaseModel):
 
 class DatasetIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: str = Field(min_length=1, max_length=200)
+    name: str = _name(what="the dataset's name")
     clips: list[DatasetClip] = Field(default_factory=list, max_length=100_000)
+
+    _strip = field_validator("name")(_stripped)
 
 
 class DatasetUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: str | None = Field(None, min_length=1, max_length=200)
+    name: str | None = _name(None, what="the dataset's new name")
     clips: list[DatasetClip] | None = Field(None, max_length=100_000)
+
+    _strip = field_validator("name")(_stripped)
 
 
 class Dataset(BaseModel):
@@ -143,9 +174,10 @@ class Dataset(BaseModel):
     updated_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Dataset":
-        return cls(id=row["id"], name=row["name"], clips=[DatasetClip(**c) for c in row["clips"]],
-                   created_at=ts(row["created_at"]), updated_at=ts(row["updated_at"]))
+    def of(cls, dataset: DatasetRecord) -> "Dataset":
+        return cls(id=dataset.id, name=dataset.name,
+                   clips=[DatasetClip(clip_id=c.clip_id, split=c.split) for c in dataset.clips],
+                   created_at=ts(dataset.created_at), updated_at=ts(dataset.updated_at))
 
 
 class DatasetImport(BaseModel):
@@ -153,13 +185,15 @@ class DatasetImport(BaseModel):
     path: str = Field(min_length=1, max_length=4096,
                       description="a folder (or an MSR Action3D .tar.gz, a PKU-MMD .tar.xz) on the server, under "
                                   "DATA_DIR/import or GESTURE_IMPORT_ROOTS")
-    name: str | None = Field(None, min_length=1, max_length=200)
+    name: str | None = _name(None, what="the dataset's name (default: the folder's)")
     format: Literal["auto", "skeleton-sequence", "msr-action3d", "ntu", "pku-mmd", "openpose-json"] = "auto"
     split: Literal["cross-subject", "random"] = Field(
         "cross-subject", description="cross-subject: every second subject is test (falls back to random when "
                                      "subjects are unknown); random: test_fraction of the clips")
     test_fraction: float = Field(0.3, ge=0, le=1)
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=SEED_MAX)
+
+    _strip = field_validator("name")(_stripped)
 
 
 class DatasetImportStarted(BaseModel):
@@ -169,7 +203,7 @@ class DatasetImportStarted(BaseModel):
 class TrainingIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     dataset_id: str = Field(min_length=1, max_length=64)
-    name: str = Field("model", min_length=1, max_length=200)
+    name: str = _name("model", what="the model's name")
     variant: Literal["neutral", "vanilla", "generated"] = "neutral"
     alpha: float = Field(0.8, ge=0, le=100)
     beta: float = Field(0.4, ge=0, le=100)
@@ -190,7 +224,9 @@ class TrainingIn(BaseModel):
                                "front); 0 gives the paper's single codebook")
     posture_weight: float = Field(0.15, ge=0, lt=1, description="the share of each frame's vote that goes to its "
                                   "posture words")
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=SEED_MAX)
+
+    _strip = field_validator("name")(_stripped)
 
 
 EvaluationProtocol = Literal["recognition", "streams", "continuous"]
@@ -205,7 +241,7 @@ class EvaluationIn(BaseModel):
                                    "(test segments joined at random, `repeats` times); continuous: each test clip's "
                                    "labelled tracks run as recorded, time outside segments negative")
     repeats: int = Field(10, ge=1, le=1000)
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=SEED_MAX)
 
 
 class Evaluation(BaseModel):
@@ -226,11 +262,11 @@ class Evaluation(BaseModel):
     created_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Evaluation":
-        return cls(id=row["id"], model_id=row["model_id"], dataset_id=row["dataset_id"], protocol=row["protocol"],
-                   state=row["state"], progress=min(max(row["progress"], 0.0), 1.0), error=row["error"],
-                   job_id=row["job_id"], params=row["params"] or {}, result=row["result"],
-                   created_at=ts(row["created_at"]))
+    def of(cls, ev: EvaluationRecord) -> "Evaluation":
+        return cls(id=ev.id, model_id=ev.model_id, dataset_id=ev.dataset_id, protocol=ev.protocol,
+                   state=ev.state, progress=min(max(ev.progress, 0.0), 1.0), error=ev.error,
+                   job_id=ev.job_id, params=ev.params or {}, result=ev.result,
+                   created_at=ts(ev.created_at))
 
 
 class Model(BaseModel):
@@ -248,11 +284,11 @@ class Model(BaseModel):
     created_at: datetime
 
     @classmethod
-    def of(cls, row: dict) -> "Model":
-        return cls(id=row["id"], name=row["name"], origin=row["origin"], active=bool(row["active"]),
-                   labels=[str(x) for x in row["labels"] or []], joint_set=row["joint_set"],
-                   params=row["params"] or {}, summary=row["summary"] or {}, metrics=row["metrics"] or {},
-                   dataset_id=row["dataset_id"], job_id=row["job_id"], created_at=ts(row["created_at"]))
+    def of(cls, model: ModelRecord) -> "Model":
+        return cls(id=model.id, name=model.name, origin=model.origin, active=model.active,
+                   labels=[str(x) for x in model.labels or []], joint_set=model.joint_set,
+                   params=model.params or {}, summary=model.summary or {}, metrics=model.metrics or {},
+                   dataset_id=model.dataset_id, job_id=model.job_id, created_at=ts(model.created_at))
 
 
 class Event(BaseModel):
@@ -269,5 +305,5 @@ class Event(BaseModel):
     probability: float | None
 
     @classmethod
-    def of(cls, row: dict) -> "Event":
-        return cls(**{**row, "time": ts(row["time"])})
+    def of(cls, event: EventRecord) -> "Event":
+        return cls(**{**asdict(event), "time": ts(event.time)})

@@ -28,14 +28,11 @@ def _default_data() -> Path:
 
 
 def _processing_size(width: int, height: int, key: str) -> tuple[int, int]:
-    """The pose model's size for a frame: 320x240 (``key`` "320x240") or FULL_SIDE on the long side,
-    turned to the frame's orientation (a portrait frame fitted into a landscape size shrinks people
-    to a third of their pixels)."""
+    """The pose model's processing size for a frame: 320x240 (``key`` "320x240") or FULL_SIDE on the
+    long side, the frame's aspect kept (the pose model turns it to the frame's orientation)."""
     if key == "320x240":
-        w, h = 320, 240
-    else:
-        w, h = FULL_SIDE, int(round(FULL_SIDE * min(width, height) / max(width, height)))
-    return (w, h) if width >= height else (h, w)
+        return 320, 240
+    return FULL_SIDE, int(round(FULL_SIDE * min(width, height) / max(width, height)))
 
 
 def video_skeletons(video: Path, key: str, cache: Path, pose_model: str = "movenet"):
