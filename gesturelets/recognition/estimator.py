@@ -4,7 +4,8 @@
 labels. Training:
 
 1. gesturelet descriptors of every example and of its left/right mirror (``mirror``);
-2. block RMS (the ``"rms"`` form) and a k-means codebook of ``codebook_size`` words;
+2. block RMS (the ``"rms"`` form) and a k-means codebook of ``codebook_size`` words, plus a small
+   codebook of posture words (``posture_words``);
 3. soft-binned (``neighbours`` nearest words) L1 histograms per example → one linear SVM per class
    (one-vs-all; examples of no target class are negatives for all) → per-word class weights;
    a frame's class score is its soft-assigned word weights plus the SVM bias, so the mean score of a
@@ -12,15 +13,11 @@ labels. Training:
    the detector's SVMs also train on ``part_histograms`` histograms of short stretches of each
    example (:func:`part_histograms`), so that the frame scores rise over every part of a gesture,
    not only over a whole one; the trimmed-clip recognition head trains on whole examples only;
-4. per-class thresholds on the running maximum-subarray sum, minimising
-   ``weight_factor · missed + false alarms`` on *streams* built from the training examples
-   (concatenated in random order, negatives included), with scores from a 2-fold cross-fit so the
-   thresholds see held-out scores; then (``detector_tuning="segments"``, the default) the detector
-   itself is run over those streams for a grid of per-class frame-score shifts, thresholds and
-   event widenings (``extend_``: the part of a gesture before and after its best-scoring frames),
-   and each class keeps the setting with the least weighted binary error on *frames* (missed
-   gesture time vs false-alarm time, as Ward's metrics count them) that adds at most
-   ``max_false_rate`` false-alarm time to the untouched detector's — see :func:`tune_detector`;
+4. the detector's tuning (:mod:`.tuning`) on *streams* built from the training examples
+   (concatenated in random order, negatives included) with scores from a cross-fit, so that it
+   sees held-out scores: per-class thresholds on the running maximum-subarray sum, then
+   (``detector_tuning="segments"``, the default) per-class frame-score shifts, thresholds and event
+   widenings chosen by running the detector itself;
 5. a multinomial logistic regression on histograms gives each detection's probability.
 
 Variants: ``vanilla`` fires when the running sum crosses the threshold; ``generated`` adds mixing
@@ -28,7 +25,9 @@ histograms (the end of one example joined to the start of another) as negatives 
 ``negative_wait`` consecutive negative frame scores before emitting, so an event ends where the
 gesture ends; ``neutral`` trains a neutral class (the ``neutral_label`` examples and every
 non-target label) whose detection resets all detectors, and emits when the score has turned
-negative (``negative_wait``, default 2).
+negative (``negative_wait``).
+
+Why each default is what it is, with the measurements: ``docs/method.md``.
 """
 from __future__ import annotations
 
@@ -37,12 +36,14 @@ from typing import Callable, Sequence
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 
+from gesturelets.recognition.cancellation import check_cancelled
 from gesturelets.recognition.codebook import Codebook, histogram
-from gesturelets.recognition.descriptor import DescriptorConfig, block_rms, posture, raw_descriptors, weigh, weight_vector
+from gesturelets.recognition.descriptor import (DescriptorConfig, apply_weights, block_rms, posture, raw_descriptors,
+                                                weigh, weight_vector)
+from gesturelets.recognition.tuning import first_frames, kadane, learn_thresholds, tune_detector
 from gesturelets.skeletons.joints import get_joint_set, mirror as mirror_poses
 
-__all__ = ["BagOfGesturelets", "Cancelled", "VARIANTS", "kadane", "DEFAULT_WAIT", "PAPER_PARAMS", "learn_thresholds",
-           "tune_detector", "DETECTOR_TUNINGS"]
+__all__ = ["BagOfGesturelets", "VARIANTS", "DEFAULT_WAIT", "PAPER_PARAMS", "DETECTOR_TUNINGS"]
 
 VARIANTS = ("neutral", "vanilla", "generated")
 DETECTOR_TUNINGS = ("segments", "events")
@@ -52,50 +53,127 @@ PAPER_PARAMS = dict(normalisation="paper", use_angles=True, alpha=0.8, beta=0.4,
                     neighbours=2, weight_factor=3.0, arm_weight=0.0, part_histograms=0, posture_words=0)
 
 
-class Cancelled(RuntimeError):
-    """A long job's ``cancelled()`` callback said stop."""
-
-
-def kadane(scores: np.ndarray) -> tuple[float, int, int]:
-    """Maximum subarray of a 1-D score array: (sum, start, end exclusive); (0, 0, 0) if all <= 0."""
-    best, bs, be = 0.0, 0, 0
-    run, rs = 0.0, 0
-    for i, v in enumerate(np.asarray(scores, dtype=np.float64).tolist()):
-        if run <= 0.0:
-            run, rs = v, i
-        else:
-            run += v
-        if run > best:
-            best, bs, be = run, rs, i + 1
-    return best, bs, be
-
-
 def is_negative_label(label: str) -> bool:
     """Labels ``other`` and ``other:...`` (distractors) are negatives unless named in ``labels``."""
     return label == "other" or label.startswith("other:")
 
 
-def _check_callbacks(cancelled):
-    if cancelled is not None and cancelled():
-        raise Cancelled("cancelled")
-
-
 class BagOfGesturelets(ClassifierMixin, BaseEstimator):
-    """Defaults are the best measured here (rms form, no angle block, alpha 3, beta 1.5, the arm
-    block weighted 1.5, K 1000, 128 posture words with 0.15 of each frame's vote) with the paper's
-    m = 2 (m = 8 classifies trimmed clips better: 0.92 against 0.90 on MSR Action3D, at the same
-    online cost, but gave synthetic streams no clear gain); the paper's are ``PAPER_PARAMS`` (unit
-    norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3, whole clips, no
-    posture words).
+    """Bag-of-gesturelets gesture recogniser and online detector.
 
-    Posture words (``posture_words``, ``posture_weight``): a second codebook over
-    :func:`~.descriptor.posture` alone; each frame votes for its m nearest main words and its m
-    nearest posture words, whose bins follow the main ones in every histogram and word table. The
-    detector's SVMs read both; the trimmed-clip recognition head the main words only. A weight of
-    0.15 kept the synthetic bowing gain of 0.3 (tpr 0.83 against 0.71 without) and cost real MSR
-    Action3D arm gestures less (high arm wave 0.84 and hand clap 0.87 over three seeds, against 0.79
-    and 0.82 with 0.3 and 0.85 and 0.90 without); the shipped synthetic model uses 0.3 (fewer false
-    alarms on synthetic streams: 1.7 against 2.0 a minute)."""
+    Defaults are the best measured here (``docs/method.md``); the paper's are :data:`PAPER_PARAMS`
+    (unit norm, angles, alpha 0.8, beta 0.4, gamma 1, no arm block, K 2000, m 2, weight 3, whole
+    clips, no posture words).
+
+    Parameters
+    ----------
+    variant : {"neutral", "vanilla", "generated"}, default="neutral"
+        How events are emitted (module docstring): at the threshold crossing (``vanilla``), or once
+        the score has been negative ``negative_wait`` frames, with mixing histograms as negatives
+        (``generated``) or a neutral class that resets every detector (``neutral``).
+    alpha, beta, gamma : float, default=3.0, 1.5, 1.0
+        Weights of the velocity, acceleration and joint-angle velocity blocks (paper: 0.8, 0.4, 1).
+    codebook_size : int, default=1000
+        Words K of the k-means codebook.
+    neighbours : int, default=2
+        Soft binning: each frame votes for its m nearest words (and m nearest posture words).
+    weight_factor : float, default=3.0
+        Weight of a missed gesture against a false alarm in the thresholds and the tuning.
+    normalisation : {"rms", "paper"}, default="rms"
+        ``rms``: each block divided by its training RMS, then weighted; ``paper``: one unit norm.
+    use_angles : bool, default=False
+        Add the joint-angle velocity block.
+    scale : {"torso", "height"}, default="torso"
+        The body scale positions and derivatives are divided by.
+    use_3d : bool, default=False
+        Camera-space input: use x, y, z instead of the pinhole projection.
+    negative_wait : int or None, default=None
+        Frames of negative score before an armed detection is emitted; None: the variant's
+        (:data:`DEFAULT_WAIT`).
+    svm_c : float, default=1.0
+        ``C`` of the one-vs-all linear SVMs.
+    mirror : bool, default=True
+        Also train on each example's left/right mirror (off for data where the side matters).
+    joint_set : str, default="coco17"
+        Joint set of the poses (``"canonical"`` takes canonical poses).
+    labels : sequence of str or None, default=None
+        Target gestures; other labels become negatives (the neutral class of ``neutral``). None:
+        every label but ``neutral_label`` and ``other`` / ``other:...``.
+    neutral_label : str, default="neutral"
+        The label of standing still.
+    threshold_streams : int, default=2
+        Streams per draw of the tuning streams.
+    random_state : int or None, default=0
+        Seeds the codebooks, the cross-fit folds, the stream draws and the part histograms.
+    max_codebook_samples : int, default=60000
+        k-means fits on at most this many descriptors.
+    block_clip : float or None, default=None
+        ``rms`` form: cap each block's norm at this many times its training RMS.
+    max_threshold_frames : int, default=40000
+        Frames of each tuning stream (a random subset of the examples; 0: all).
+    recognition_head : {"sqrt", "linear"}, default="sqrt"
+        Trimmed-clip classifier: SVMs on square-rooted histograms of the main words, or the
+        detector's SVMs (the mean frame score).
+    detector_tuning : {"segments", "events"}, default="segments"
+        ``segments``: per-class frame-score shift, threshold and event widening chosen by running the
+        detector on the tuning streams (:func:`~.tuning.tune_detector`); ``events``: thresholds from
+        hit / false-alarm counts only (:func:`~.tuning.learn_thresholds`).
+    max_tuning_frames : int, default=12000
+        Frames of the tuning streams the ``segments`` tuning runs the detector over.
+    max_false_rate : float, default=0.02
+        ``segments`` tuning: the most false-alarm time (a fraction of the streams' negative time) a
+        class may add over the untuned detector's.
+    arm_weight : float, default=1.5
+        Weight of the arm block (elbows and wrists relative to their shoulder); 0 drops it.
+    cross_fit_folds : int, default=2
+        Folds of the cross-fit that gives the tuning held-out frame scores.
+    tuning_repeats : int, default=6
+        Draws of the tuning streams; thresholds, shifts and widenings are their means.
+    part_histograms : int, default=3
+        Histograms of random stretches (10-30 % of its frames) of each example the detector's SVMs
+        also train on; 0: whole examples only.
+    posture_words : int, default=128
+        Words of the posture codebook (:func:`~.descriptor.posture`: the neck over the shoulder
+        width), whose bins follow the main words' in every histogram and word table; 0: none.
+    posture_weight : float, default=0.15
+        The share of each frame's vote that goes to its posture words.
+
+    Attributes
+    ----------
+    classes_ : ndarray of str, shape (C,)
+        The detector's classes: the target gestures, then the neutral class where there is one.
+    descriptor_config_ : DescriptorConfig
+        The descriptor's joint set, scale and angle block.
+    dim_ : int
+        Coordinates per joint (2, or 3 with ``use_3d`` on camera-space poses).
+    rms_ : ndarray, shape (5,)
+        Training RMS of the P, dP, d²P, dΘ and arm blocks.
+    codebook_, posture_codebook_ : Codebook, Codebook or None
+        The main words and the posture words (None when ``posture_words`` is 0).
+    n_words_ : int
+        Histogram bins: the main words, then the posture words.
+    hist_scale_ : float
+        Histograms are multiplied by this (1 / their median norm) before the SVMs.
+    W_, b_ : ndarray, shape (C, n_words_) float32 and (C,)
+        Per-word class weights of the detector's SVMs (times ``hist_scale_``) and the biases,
+        ``frame_shift_`` included: a frame's class score is its soft-assigned rows of ``W_`` plus ``b_``.
+    Wr_, br_, rec_scale_ : ndarray, ndarray, float
+        The trimmed-clip recognition head (``decision_function``).
+    lr_classes_, V_, c_ : ndarray, ndarray (L, n_words_) float32, ndarray (L,)
+        The probability model: its classes (``classes_``, plus ``"_other"`` where negatives exist),
+        per-word weights and intercepts.
+    word_table_ : ndarray, shape (n_words_, C + L) float32
+        ``W_`` and ``V_`` side by side: what a frame's words add up to.
+    negative_wait_, neutral_index_ : int, int
+        Frames of negative score before emitting; the neutral class's index (-1: none).
+    thresholds_, frame_shift_, extend_ : ndarray (C,), (C,), (C, 2)
+        Per class: the threshold on the running maximum-subarray sum, the frame-score shift and the
+        event widening (lead, tail: fractions of its length) the tuning chose.
+    untuned_classes_ : list of str
+        Classes whose held-out scores gave no threshold (a fallback from their training examples).
+    training_summary_ : dict
+        Counts and tuning results, stored in the model file.
+    """
 
     def __init__(self, variant: str = "neutral", alpha: float = 3.0, beta: float = 1.5, gamma: float = 1.0,
                  codebook_size: int = 1000, neighbours: int = 2, weight_factor: float = 3.0,
@@ -196,7 +274,10 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     def _raw(self, x: np.ndarray):
         return raw_descriptors(x, self.descriptor_config_)
 
-    def _weigh(self, raw: np.ndarray) -> np.ndarray:
+    def weigh_descriptors(self, raw: np.ndarray) -> np.ndarray:
+        """Weighted descriptors (float32) of raw descriptor rows (:func:`~.descriptor.raw_descriptors`):
+        this model's block weights, normalisation and cap. The weight vector is cached: the online
+        detector's numpy lane calls this every frame."""
         if not self.block_clip:
             key = (self.dim_, self.alpha, self.beta, self.gamma, self.normalisation, self.use_angles,
                    self.arm_weight, tuple(np.asarray(self.rms_).tolist()))
@@ -205,17 +286,13 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 cols, w = weight_vector(self.dim_, self.alpha, self.beta, self.gamma, self.normalisation,
                                         self.rms_, self.use_angles, self.arm_weight)
                 cache = self.__dict__["_wcache"] = (key, cols, w)
-            out = raw[:, cache[1]] * cache[2]
-            if self.normalisation == "paper":
-                nrm = np.sqrt((out * out).sum(axis=1, keepdims=True))
-                out = out / np.where(nrm > 1e-12, nrm, 1.0)
-            return out.astype(np.float32)
+            return apply_weights(raw, cache[1], cache[2], self.normalisation)
         return weigh(raw, self.dim_, self.alpha, self.beta, self.gamma, self.normalisation, self.rms_,
                      self.use_angles, self.block_clip, self.arm_weight)
 
     def _assign(self, x: np.ndarray):
         raw, valid = self._raw(x)
-        idx, w = self._soft_assign(self._weigh(raw))
+        idx, w = self._soft_assign(self.weigh_descriptors(raw))
         w = w * valid[:, None]
         return idx, w, valid
 
@@ -243,7 +320,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     def fit(self, X, y, progress: Callable[[float, str], None] | None = None,
             cancelled: Callable[[], bool] | None = None):
         """Fit on pose arrays ``X`` and labels ``y``. ``progress(fraction, stage)``; ``cancelled()``
-        returning true raises :class:`Cancelled`. Returns self."""
+        returning true raises :class:`~.cancellation.Cancelled`. Returns self."""
         from threadpoolctl import threadpool_limits
 
         # small problems: one BLAS thread (threads only fight each other on a busy machine)
@@ -301,7 +378,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
             if self.mirror:
                 raws.append(raw_descriptors(mirror_poses(x, self.joint_set), self.descriptor_config_))
                 owner.append(i)
-            _check_callbacks(cancelled)
+            check_cancelled(cancelled)
         if not raws:
             raise ValueError("no training example shows a body: every joint of every frame is missing "
                              "(or too few joints to measure the body's scale)")
@@ -316,22 +393,20 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         owner = np.array(owner)
         self.dim_ = 3 if (self.use_3d and X[0].shape[2] == 4) else 2
         self.rms_ = block_rms([r[v] for r, v in raws], self.dim_)
-        descs = [self._weigh(r) for r, _ in raws]
+        descs = [self.weigh_descriptors(r) for r, _ in raws]
 
         # 2. codebook
         say(0.15, "codebook")
         allv = np.concatenate([d[v] for d, (_, v) in zip(descs, raws)])
         self.codebook_ = Codebook(int(self.codebook_size), self.random_state,
                                   max_fit_samples=int(self.max_codebook_samples)).fit(allv)
-        # posture words: a second, small codebook of the body's shape alone (see descriptor.posture),
-        # so that a held bow, which the main words barely tell from standing, has words of its own
-        # without taking the main codebook's resolution from the arms (one codebook over both blocks
-        # cost drinking 0.06 of tpr on validation streams)
+        # posture words: a second, small codebook of the body's shape alone (descriptor.posture), so a
+        # held bow gets words of its own without taking the main words' resolution from the arms
         self.posture_codebook_ = None
         if int(self.posture_words):
             self.posture_codebook_ = Codebook(int(self.posture_words), self.random_state,
                                               max_fit_samples=int(self.max_codebook_samples)).fit(posture(allv, self.dim_))
-        _check_callbacks(cancelled)
+        check_cancelled(cancelled)
         say(0.45, "histograms")
         assigns = []
         for d, (_, v) in zip(descs, raws):
@@ -378,14 +453,12 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         say(0.6, "classifiers")
         self.classes_ = np.array(classes)
         self.W_, self.b_ = self._fit_svms(Hs, ya, len(classes))
-        _check_callbacks(cancelled)
-        # trimmed-clip recognition head: the same one-vs-all SVMs on square-rooted (Hellinger)
-        # histograms, which classify whole clips better (+3 points on MSR Action3D); the detector
-        # keeps the linear per-word weights above
+        check_cancelled(cancelled)
+        # trimmed-clip recognition head: SVMs on square-rooted (Hellinger) histograms classify whole
+        # clips better; the detector keeps the linear per-word weights above
         if self.recognition_head == "sqrt":
-            # the main words only: posture words are for telling a held bow from standing still in a
-            # stream; on whole trimmed clips they only add noise (MSR Action3D cross-subject 0.887
-            # with them, 0.902 without, three seeds)
+            # the main words only: posture words tell a held bow from standing still in a stream; on
+            # whole trimmed clips they only add noise
             R = np.sqrt(H[whole][:, :self.codebook_.size])
             nr = np.median(np.linalg.norm(R, axis=1))
             self.rec_scale_ = float(1.0 / nr) if nr > 0 else 1.0
@@ -396,7 +469,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         else:
             self.rec_scale_ = 0.0
             self.Wr_, self.br_ = self.W_.astype(np.float64), self.b_.copy()
-        _check_callbacks(cancelled)
+        check_cancelled(cancelled)
 
         # probability model
         lr_classes = list(classes) + ([OTHER] if (ya < 0).any() else [])
@@ -418,7 +491,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.lr_classes_ = np.array(lr_classes)
         self.V_ = (coef * self.hist_scale_).astype(np.float32)
         self.c_ = icpt
-        _check_callbacks(cancelled)
+        check_cancelled(cancelled)
 
         # thresholds learned on streams of held-out scores
         say(0.75, "thresholds")
@@ -469,10 +542,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         untuned classes).
 
         Why repeats: the tuning sees a random share of the training streams (``max_tuning_frames``),
-        and which share it sees moved a gesture's tpr on validation streams by up to 0.11 for the
-        same codebook. Over five seeds on validation streams, six draws against two: bowing tpr
-        0.601 -> 0.619, drinking 0.680 -> 0.702, the others within 0.005, false alarms per minute
-        2.57 -> 1.95; a draw costs well under a second now that its loops are compiled."""
+        and which share moved a gesture's tpr by up to 0.11 (``docs/method.md``)."""
         n_classes = len(self.classes_)
         n_ex = int(owner.max()) + 1
         # k-fold cross-fit over original examples (a mirror goes with its original), per class
@@ -510,7 +580,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 truth = np.concatenate([np.full(len(scored[k]), yi[owner[k]]) for k in order])
                 seg = np.concatenate([np.full(len(scored[k]), j) for j, k in enumerate(order)])
                 streams.append((s, truth, seg))
-                _check_callbacks(cancelled)
+                check_cancelled(cancelled)
             thresholds = learn_thresholds(streams, n_classes, float(self.weight_factor))
             for c in np.flatnonzero(~np.isfinite(thresholds)):
                 # a class whose held-out scores never turn positive on its own frames (a handful of
@@ -528,7 +598,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                 # a bounded share of the threshold streams: the tuning runs ~100 settings times 13
                 # widenings over every frame it sees (all frames: +1.6 s a fit of 10^5 descriptors)
                 shift, thresholds, extend = tune_detector(
-                    _first_frames(streams, int(self.max_tuning_frames)), thresholds, float(self.weight_factor),
+                    first_frames(streams, int(self.max_tuning_frames)), thresholds, float(self.weight_factor),
                     self.negative_wait_, self.neutral_index_, max_false_rate=float(self.max_false_rate),
                     cancelled=cancelled)
             runs.append((thresholds, shift, extend))
@@ -652,6 +722,8 @@ PROBABILITY_EXAMPLES_PER_CLASS = 600
 # their mirrors) gets 3 a piece; a 10^6-descriptor one would get ~130 000 dense rows and take the
 # SVMs past the training-time budget
 MAX_PART_ROWS = 12_000
+# a stretch of part_histograms is this fraction of its example's length (uniform): see part_histograms
+PART_FRACTIONS = (0.1, 0.3)
 
 
 def part_histograms(assigns, per_example: int, size: int, rng, fractions=None, max_rows: int | None = None):
@@ -694,225 +766,3 @@ def _per_class_subset(y: np.ndarray, per_class: int, rng) -> np.ndarray:
         members = np.flatnonzero(y == c)
         keep.append(members if len(members) <= per_class else rng.choice(members, per_class, replace=False))
     return np.sort(np.concatenate(keep))
-
-
-def learn_thresholds(streams, n_classes: int, weight_factor: float, n_candidates: int = 48) -> np.ndarray:
-    """Per-class thresholds on the running max-subarray sum minimising
-    ``weight_factor · missed segments + false alarms (+ ½ per repeated alarm in one segment)``.
-
-    ``streams``: list of (scores (T, C), truth class per frame (T,), segment id per frame (T,))."""
-    from gesturelets.recognition.tuning_kernels import running_sums, threshold_costs
-
-    streams = [(np.ascontiguousarray(s, dtype=np.float64), np.ascontiguousarray(truth, dtype=np.int64),
-                np.ascontiguousarray(seg, dtype=np.int64)) for s, truth, seg in streams]
-    # candidates: quantiles of the running sum over positive frames
-    runs = [running_sums(s) for s, _, _ in streams]
-    cand = np.zeros((n_classes, n_candidates))
-    for c in range(n_classes):
-        pos = np.concatenate([rs[truth == c, c] for rs, (_, truth, _) in zip(runs, streams)])
-        pos = pos[pos > 0]
-        if len(pos) == 0:
-            cand[c] = np.inf
-            continue
-        q = np.quantile(pos, np.linspace(0.02, 1.0, n_candidates))
-        cand[c] = np.maximum(q, 1e-6)
-    cost = np.zeros((n_classes, n_candidates))
-    for s, truth, seg in streams:
-        cost += threshold_costs(s, truth, seg, cand, float(weight_factor))
-    out = np.zeros(n_classes)
-    for c in range(n_classes):
-        best = np.flatnonzero(cost[c] == cost[c].min())
-        out[c] = cand[c, best[len(best) // 2]]
-    return out
-
-
-def _first_frames(streams, cap: int):
-    """The leading ``cap`` frames of a list of ``(scores, truth, segment)`` streams (all if cap <= 0)."""
-    if cap <= 0:
-        return streams
-    out = []
-    for s, truth, seg in streams:
-        if cap <= 0:
-            break
-        out.append((s[:cap], truth[:cap], seg[:cap]))
-        cap -= len(out[-1][0])
-    return out
-
-
-# a stretch of part_histograms is this fraction of its example's length (uniform): see part_histograms
-PART_FRACTIONS = (0.1, 0.3)
-SHIFT_STEPS = (0.0, 0.15, 0.3, 0.5, 0.75)
-THRESHOLD_STEPS = (0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
-# an event widened backwards / forwards by these fractions of its length (see online.widen)
-LEAD_STEPS = (0.0, 0.2, 0.4, 0.6)
-TAIL_STEPS = (0.0, 0.2, 0.4)
-
-
-def _run_settings(streams, shift, theta, wait: int, neutral_index: int, cancelled=None):
-    """Run the detector's state machine (:class:`~.online.DetectionCore`, compiled for many settings
-    in :func:`~.tuning_kernels.settings_events`) over ``streams`` for ``n`` settings at once: frame
-    scores ``(s + shift[k]) / theta[k]`` against a threshold of 1, which fires exactly where
-    ``s + shift[k]`` crosses ``theta[k]``. Returns per stream its truth and the events
-    ``(setting, class, start, end)`` as an int array, unwidened."""
-    from gesturelets.recognition.tuning_kernels import settings_events
-
-    shift = np.ascontiguousarray(shift, dtype=np.float64)
-    theta = np.ascontiguousarray(theta, dtype=np.float64)
-    out = []
-    for s, truth, _ in streams:
-        _check_callbacks(cancelled)
-        ev = settings_events(np.ascontiguousarray(s, dtype=np.float64), shift, theta, int(wait), int(neutral_index))
-        out.append((truth, ev))
-    return out
-
-
-def _cover(runs, n: int, C: int, lead=None, tail=None):
-    """Frames detected inside / outside each class's segments ``(n, C)`` each, for the events of
-    :func:`_run_settings` widened by ``lead`` / ``tail`` ``(n, C)`` fractions, and the class's
-    positive / negative frame counts ``(C,)``.
-
-    A (setting, class)'s coverage is the union of its events: they are merged into disjoint runs
-    and each run's frames of the class are read off a prefix count of the truth, so the cost grows
-    with the number of events, not with settings × classes × frames (a dense coverage array per
-    stream made this the tuning's largest cost)."""
-    from gesturelets.recognition.online import widen
-
-    tp = np.zeros((n, C))
-    fp = np.zeros((n, C))
-    pos = np.zeros(C)
-    neg = np.zeros(C)
-    for truth, ev in runs:
-        T = len(truth)
-        onehot = truth[None, :] == np.arange(C)[:, None]  # (C, T)
-        in_class = onehot.sum(axis=1)
-        pos += in_class
-        neg += T - in_class
-        if not len(ev):
-            continue
-        k, c, a, b = ev.T
-        if lead is not None:
-            a, b = widen(a, b, lead[k, c], tail[k, c])
-        a, b = np.clip(a, 0, T), np.clip(b, 0, T)
-        keep = b > a
-        k, c, a, b = k[keep], c[keep], a[keep], b[keep]
-        if not len(k):
-            continue
-        # each (setting, class) in its own stretch of one number line, so that one sort and one
-        # running maximum merge every group's intervals at once
-        off = (k * C + c) * (T + 1)
-        order = np.lexsort((a, off))
-        a, b, off = a[order] + off[order], b[order] + off[order], off[order]
-        reach = np.maximum.accumulate(b)
-        first = np.r_[True, a[1:] > reach[:-1]]
-        starts = np.flatnonzero(first)
-        lo = a[starts] - off[starts]
-        hi = reach[np.r_[starts[1:] - 1, len(a) - 1]] - off[starts]
-        g = off[starts] // (T + 1)
-        kk, cc = g // C, g % C
-        prefix = np.concatenate([np.zeros((C, 1), dtype=np.int64), np.cumsum(onehot, axis=1)], axis=1)
-        inside = prefix[cc, hi] - prefix[cc, lo]
-        np.add.at(tp, (kk, cc), inside)
-        np.add.at(fp, (kk, cc), (hi - lo) - inside)
-    return tp, fp, pos, neg
-
-
-def _coverage(streams, shift, theta, wait: int, neutral_index: int, cancelled=None, lead=None, tail=None):
-    """:func:`_cover` of :func:`_run_settings`: the detector's frame coverage per setting and class."""
-    n, C = shift.shape
-    return _cover(_run_settings(streams, shift, theta, wait, neutral_index, cancelled), n, C, lead, tail)
-
-
-def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_index: int = -1,
-                  shift_steps=SHIFT_STEPS, threshold_steps=THRESHOLD_STEPS, max_false_rate: float = 0.02,
-                  lead_steps=LEAD_STEPS, tail_steps=TAIL_STEPS, cancelled=None):
-    """Per-class frame-score shift, threshold and event widening chosen on whole segments.
-
-    The event thresholds of :func:`learn_thresholds` count hits and false alarms, but a hit that
-    covers a fifth of the gesture counts as much as one that covers all of it; and the SVM bias puts
-    the frame score near zero at the gesture's edges, so the maximum subarray (and so the event) is
-    the gesture's middle. Here the detector itself runs over the same held-out training streams for
-    a grid of (shift, threshold) settings — the shift added to every frame score of the class, in
-    units of that class's frame-score spread, the threshold a multiple of the learned one — and its
-    events are widened by a grid of (lead, tail) fractions of their length; each class keeps the
-    setting that minimises the paper's weighted binary error on *frames*,
-    ``weight_factor · missed frames + false-alarm frames`` (both over the class's positive /
-    negative time, as Ward's tpr and tnr are), among those whose false-alarm rate exceeds the
-    untouched detector's by at most ``max_false_rate``. Returns ``(shift (C,), thresholds (C,),
-    extend (C, 2))``; the result is never worse on these streams than no shift, the learned
-    thresholds and no widening.
-    """
-    thresholds = np.asarray(thresholds, dtype=np.float64)
-    C = len(thresholds)
-    allsc = np.concatenate([s for s, _, _ in streams])
-    spread = allsc.std(axis=0) + 1e-9
-    grid = [(a, m) for a in shift_steps for m in threshold_steps]
-    shift = np.array([[a] * C for a, _ in grid]) * spread
-    theta = np.array([[m] * C for _, m in grid]) * thresholds
-    finite = np.isfinite(thresholds)
-    theta = np.where(finite, theta, 1e12)
-    n = len(grid)
-    runs = _run_settings(streams, shift, theta, wait, neutral_index, cancelled)
-    widths = [(lead, tail) for lead in lead_steps for tail in tail_steps]
-    if (0.0, 0.0) not in widths:
-        widths.insert(0, (0.0, 0.0))
-    unwidened = widths.index((0.0, 0.0))
-    cov = [_cover(runs, n, C, np.full((n, C), lead), np.full((n, C), tail)) for lead, tail in widths]
-    tp = np.concatenate([c[0] for c in cov])  # (len(widths) * n, C): widening-major
-    fp = np.concatenate([c[1] for c in cov])
-    pos, neg = cov[0][2], cov[0][3]
-    n_all = len(widths) * n  # setting k: widening k // n, grid point k % n
-    targets = [c for c in range(C) if c != neutral_index and pos[c] > 0]
-    base = unwidened * n + grid.index((0.0, 1.0))
-    # admissible: a false-alarm rate (on the class's negative time) at most max_false_rate above the
-    # untouched detector's. Relative, not absolute: the cross-fit scores come from models fit on half
-    # the data, so their false-alarm rates overstate the final model's by a class-dependent amount
-    # (synthetic bowing: 0.031 here against 0.008 on held-out streams) and an absolute cap froze
-    # exactly the classes that need widening most
-    limit = max_false_rate + fp[base] / np.maximum(neg, 1) + 1e-12
-
-    def cost(tp, fp):  # (n, C) -> (n, C) frame-level weighted error
-        return weight_factor * (1.0 - tp / np.maximum(pos, 1)) * (pos > 0) + fp / np.maximum(neg, 1)
-
-    def penalised(tp, fp):  # cost, plus 1e6 where the false-alarm rate is not admissible
-        return cost(tp, fp) + np.where(fp / np.maximum(neg, 1) > limit, 1e6, 0.0)
-
-    cst = penalised(tp, fp)
-    pick = np.full(C, base)
-    for c in targets:
-        pick[c] = int(np.argmin(cst[:, c] + 1e-9 * np.abs(np.arange(n_all) - base)))
-    if neutral_index >= 0:  # the neutral class: the setting best for the gestures together
-        pick[neutral_index] = int(np.argmin(cst[:, targets].sum(axis=1)))
-    # the per-class picks were measured with the other classes at the same grid point: run every
-    # combination (each class at its pick or untouched) and keep the best admissible one
-    members = targets + ([neutral_index] if neutral_index >= 0 else [])
-    m = len(members)
-    if m <= 6:
-        combos = np.array([[(b >> i) & 1 for i in range(m)] for b in range(2 ** m)], dtype=bool)
-    else:  # many classes: none, all, each alone and all but each
-        eye = np.eye(m, dtype=bool)
-        combos = np.concatenate([np.zeros((1, m), bool), np.ones((1, m), bool), eye, ~eye])
-    chosen = np.tile(np.full(C, base), (len(combos), 1))
-    for i, c in enumerate(members):
-        chosen[combos[:, i], c] = pick[c]
-    g_of = np.arange(n_all) % n
-    cand_shift = shift[g_of[chosen], np.arange(C)]
-    cand_theta = theta[g_of[chosen], np.arange(C)]
-    # a class's widening changes only its own coverage: given each combination's state machine,
-    # every class takes its best admissible widening
-    n2 = len(combos)
-    runs2 = _run_settings(streams, cand_shift, cand_theta, wait, neutral_index, cancelled)
-    per_width = []
-    for lead, tail in widths:
-        tp2, fp2, _, _ = _cover(runs2, n2, C, np.full((n2, C), lead), np.full((n2, C), tail))
-        per_width.append(penalised(tp2, fp2))
-    per_width = np.stack(per_width)  # (widths, combos, C)
-    best_w = np.argmin(per_width - 1e-9 * (np.arange(len(widths)) == unwidened)[:, None, None], axis=0)
-    best = np.take_along_axis(per_width, best_w[None], axis=0)[0]
-    total = best[:, targets].sum(axis=1)
-    total[0] = min(total[0], 1e5)  # the untouched detector is always admissible
-    k = int(np.argmin(total))
-    out_theta = np.where(finite, cand_theta[k], thresholds)
-    ext = np.array([widths[w] for w in best_w[k]], dtype=np.float64)
-    if neutral_index >= 0:
-        ext[neutral_index] = 0.0  # never emitted
-    return cand_shift[k], out_theta, ext

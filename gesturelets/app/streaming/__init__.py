@@ -7,8 +7,9 @@ One :class:`StreamService` per app (``app.state.streaming``, made on first use b
   core) where all per-frame work runs (JPEG/PNG decode, pose inference, tracking, the online gesture
   detector), so the event loop only moves bytes and frames of several streams run at once
   (onnxruntime and OpenCV release the GIL); a small pool for the other blocking work;
-- one loaded pose model per name, shared by every stream (an onnxruntime session may be run from
-  several threads at once; its intra-op threads are the cores divided among the workers);
+- the pose models, shared by every stream (an onnxruntime session may be run from several threads
+  at once): one session per name with the default intra-op threads, and one with a worker's share of
+  the cores for the frames that start while others wait for a worker;
 - the :class:`SourceManager` of server-side sources (webcam, RTSP/HTTP, video file).
 
 Each stream (a tablet connection or a server-side source) has its own :class:`FrameProcessor`: a
@@ -36,13 +37,13 @@ from gesturelets.app.streaming.protocol import (CLOSE_GOING_AWAY, CLOSE_NOT_FOUN
                                                 keypoints_to_json)
 from gesturelets.app.streaming.scheduler import FrameScheduler, Lane, Processed
 from gesturelets.app.streaming.service import StreamService, get_stream_service, shutdown_streaming
-from gesturelets.app.streaming.session import Sender, StreamSession, authorize_websocket
+from gesturelets.app.streaming.session import Sender, StreamSession
 from gesturelets.app.streaming.slot import LatestSlot
 from gesturelets.app.streaming.sources import SourceCreate, SourceInfo, SourceManager, SourceRunner, TooManySources, Viewer
 
 __all__ = ["CLOSE_GOING_AWAY", "CLOSE_NOT_FOUND", "CLOSE_UNAUTHORIZED", "FrameDecodeError", "FrameHeader",
            "FrameProcessor", "FrameScheduler", "GestureRef", "HelloMessage", "Lane", "LatestSlot", "Processed",
-           "Sender", "SkeletonPerson", "SkeletonsMessage", "SourceCreate", "SourceInfo", "SourceManager", "SourceRunner", "StreamConfig",
-           "StreamService", "StreamSession", "TooManySources", "Viewer", "WorkItem", "authorize_websocket",
+           "Sender", "SkeletonPerson", "SkeletonsMessage", "SourceCreate", "SourceInfo", "SourceManager",
+           "SourceRunner", "StreamConfig", "StreamService", "StreamSession", "TooManySources", "Viewer", "WorkItem",
            "decode_frame", "get_stream_service", "jpeg_size", "keypoints_from_json", "keypoints_to_json",
            "shutdown_streaming"]

@@ -43,7 +43,7 @@ class StreamService:
         #: every stream's frames: ``workers`` pose workers going round the streams that have a frame
         self.scheduler = FrameScheduler(workers)
         #: everything else that blocks (loading models, the event log, previews), off the pose workers
-        self.pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="gesturelets-stream")
+        self.pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="gesturelets-stream")
         self._pose_models: dict[tuple[str, int], PoseModel] = {}  # (name, intra-op threads) -> model
         self._pose_lock = threading.Lock()
         self._gesture_cache: dict[str, GestureRef] = {}
