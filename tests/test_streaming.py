@@ -604,7 +604,9 @@ def test_url_source_that_ends_is_reconnected(live_server, http_stream_url):
 
 
 def worker_frames(server) -> dict[str, float]:
-    text = httpx.get(server.base_url + "/metrics", timeout=10).text
+    response = httpx.get(server.base_url + "/metrics", headers=server.headers, timeout=10)
+    assert response.status_code == 200, response.text
+    text = response.text
     return {w: float(v) for w, v in re.findall(r'^gesturelets_pose_worker_frames_total\{worker="(\d+)"\} '
                                                r'([0-9.e+-]+)$', text, re.M)}
 
