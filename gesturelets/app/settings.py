@@ -95,6 +95,11 @@ class Settings(BaseSettings):
                                                                          "deliver each frame")
     import_memory_bytes: int = Field(default=1024 ** 3, gt=0, description="memory a model import's worker "
                                                                           "process may take")
+    stream_workers: int | None = Field(
+        default=None, ge=1, le=256,
+        description="pose workers for live streams: frames of that many streams run at once (default: the CPU "
+                    "cores); while frames wait for a worker, the pose sessions get the cores divided among "
+                    "them as intra-op threads")
 
     @field_validator("cors_origins", "import_roots", "allowed_hosts", "source_roots", "source_networks",
                      mode="before")
