@@ -1,4 +1,4 @@
-"""Pose commands: ``coco-eval``, ``bench``, ``convert-models`` (and ``extract``, added by the
+"""Pose commands: ``coco-eval``, ``bench``, ``check-providers``, ``convert-models`` (and ``extract``, added by the
 inference pipeline). Each ``_register_*`` adds one subcommand; ``register`` calls them all."""
 from __future__ import annotations
 
@@ -252,6 +252,51 @@ def _register_bench(sub) -> None:
     p.set_defaults(func=_bench)
 
 
+# --- check-providers -------------------------------------------------------------------------
+
+def _check_providers(args: argparse.Namespace) -> int:
+    from gesturelets.inference.provider_check import check_providers, format_report, read_frames
+    from gesturelets.inference.sessions import PROVIDER_NAMES
+
+    providers = [p.strip() for p in args.providers.split(",") if p.strip()]
+    unknown = [p for p in providers if p not in PROVIDER_NAMES]
+    if not providers or unknown:
+        raise UserError(f"--providers takes {', '.join(PROVIDER_NAMES)} (comma-separated), got {args.providers!r}")
+    names = [n.strip() for n in args.models.split(",") if n.strip()]
+    video = Path(args.video) if args.video else default_bench_video()
+    if video is None:
+        raise UserError("no default benchmark clip found; pass --video FILE")
+    if args.frames < 1:
+        raise UserError("--frames must be at least 1")
+    try:
+        frames = read_frames(video, args.frames + args.warmup)
+        result = check_providers(lambda name, execution: _load_model(name, args.size, execution), names, providers,
+                                 frames, tolerance_px=args.tolerance, warmup=args.warmup)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    result["video"] = str(video)
+    print(format_report(result))
+    print(json.dumps(result))
+    return 0 if result["passed"] else 1
+
+
+def _register_check_providers(sub) -> None:
+    p = sub.add_parser("check-providers", help="pose models on GPU execution providers against the CPU: "
+                                               "providers in use, fps, keypoint agreement",
+                       description="Runs each model on the CPU and on --providers over the same frames; prints a "
+                                   "table and one JSON line; exit 1 when a model falls back from the first "
+                                   "provider asked for, its joints differ by more than --tolerance pixels (99th "
+                                   "percentile), or it finds another number of people in over 5 %% of the frames.")
+    p.add_argument("--providers", default="tensorrt,cuda", help="providers in order of preference (default tensorrt,cuda)")
+    p.add_argument("--models", default="movenet,openpose", help="comma-separated pose models (default movenet,openpose)")
+    p.add_argument("--size", type=_size, default=(320, 240), help=SIZE_HELP)
+    p.add_argument("--video", default=None, help="video file (default: the shipped 640x480 Sports2D clip)")
+    p.add_argument("--frames", type=int, default=100, help="compared frames (default 100)")
+    p.add_argument("--warmup", type=int, default=5, help="untimed frames first; a TensorRT engine is built then")
+    p.add_argument("--tolerance", type=float, default=3.0, help="largest 99th-percentile joint distance in pixels")
+    p.set_defaults(func=_check_providers)
+
+
 # --- convert-models --------------------------------------------------------------------------
 
 def _convert_models(args: argparse.Namespace) -> int:
@@ -325,5 +370,6 @@ def _register_convert_models(sub) -> None:
 
 
 def register(subparsers) -> None:
-    for add in (_register_extract, _register_coco_eval, _register_bench, _register_convert_models):
+    for add in (_register_extract, _register_coco_eval, _register_bench, _register_check_providers,
+                _register_convert_models):
         add(subparsers)
