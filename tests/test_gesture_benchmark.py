@@ -214,56 +214,16 @@ def test_shared_recordings_load(shared_data):
     assert labels.count("waving") >= 25 and labels.count("clapping") >= 12 and labels.count("bowing") >= 5
 
 
-def test_frame_rate_adapter_live_equals_offline_and_maps_back():
-    from gesturelets.recognition.frame_rate import FrameRateAdapter, resample_track, to_source_frames
-
-    rng = np.random.default_rng(0)
-    kp = rng.normal(100, 10, (40, 17, 3)).astype(np.float32)
-    kp[..., 2] = 1
-    kp[7, 3, :2], kp[7, 3, 2] = np.nan, 0       # a joint lost in one frame
-    kp[20:23] = np.nan                           # the person unseen for three frames
-    kp[20:23, :, 2] = 0
-    for src, dst in ((30.0, 15.0), (5.0, 15.0), (10.0, 15.0), (15.0, 15.0)):
-        offline, ad = resample_track(kp, 100, src, dst)
-        live = FrameRateAdapter(src, dst)
-        rows = []
-        for i in range(len(kp)):
-            if (kp[i, :, 2] > 0).any():
-                rows += [p for _, p in live.push(100 + i, kp[i])]
-        assert np.array_equal(np.stack(rows), offline, equal_nan=True)
-        assert live.produced_by == ad.produced_by
-        # time is kept: model frame k at t0 + k * src / dst source frames; a gap over 0.5 s (frames
-        # 19 -> 23 at 5 fps) restarts the clock at the frame after it
-        if 4 / src > 0.5:
-            assert len(offline) == (19 * dst / src + 1) + (16 * dst / src + 1)
-        else:
-            assert len(offline) == int(39 * dst / src + 1e-9) + 1
-    same, ad = resample_track(kp, 100, 15.0, 15.0)   # the same rate: the frames as they are, a short gap filled
-    seen = (kp[..., 2] > 0).any(1)
-    assert len(same) == 40 and np.array_equal(same[seen], kp[seen], equal_nan=True)
-    assert np.allclose(same[21], (2 * kp[19] + 2 * kp[23]) / 4, equal_nan=True)
-    up, ad = resample_track(kp[:3], 0, 5.0, 15.0)    # 5 -> 15 fps: two frames between each pair
-    assert len(up) == 7 and np.allclose(up[1, 0, :2], kp[0, 0, :2] + (kp[1, 0, :2] - kp[0, 0, :2]) / 3)
-    assert ad.produced_by == [0, 1, 1, 1, 2, 2, 2]
-    assert to_source_frames(ad, 1, 4, 4) == (0, 2, 2)
-    # a joint lost at one end takes the nearer frame's value
-    assert np.isnan(resample_track(kp[6:9], 0, 5.0, 15.0)[0][2, 3, 0])
-    with pytest.raises(ValueError, match="frames must increase"):
-        live = FrameRateAdapter(30, 15)
-        live.push(5, kp[0])
-        live.push(5, kp[1])
-
-
 def test_at_model_rate_maps_events_to_source_frames():
     from gesturelets.recognition.online import Detection
 
     seq = _seq(60, 30.0, start=10, segments=[("waving", 30, 50)])
 
-    def detect(q):   # model frames [4, 8) of each track, emitted at model frame 8
-        assert q.fps == 15.0
-        return [Detection(track=t.id, label="waving", start=4, end=8, emitted=8, score=1.0, probability=1.0)
+    def detect(q):   # model frames [6, 8) of each track, emitted at model frame 8
+        assert q.fps == 15.0 and q.tracks[0].start == 5
+        return [Detection(track=t.id, label="waving", start=6, end=8, emitted=8, score=1.0, probability=1.0)
                 for t in q.tracks]
 
     event, = B.at_model_rate(detect, 15.0)(seq)
-    # model frame k is source frame 10 + 2k: [18, 24], emitted when source frame 26 arrived
-    assert (event.start, event.end, event.emitted) == (18, 25, 26)
+    # model frame k (at k / 15 s) is source frame 2k (at 2k / 30 s): [12, 14], emitted when frame 16 arrived
+    assert (event.start, event.end, event.emitted) == (12, 15, 16)

@@ -21,11 +21,11 @@ def _fit(**params):
     return BagOfGesturelets(codebook_size=40, random_state=0, **params).fit(X, y)
 
 
-@pytest.fixture(scope="module", params=["rms", "rms+angles", "rms-no-arm", "rms-no-posture", "rms-m8", "paper"])
+@pytest.fixture(scope="module", params=["rms", "rms+angles", "rms-no-arm", "rms-no-posture", "rms-m8", "rms-height", "paper"])
 def model(request):
     params = {"rms": {}, "rms+angles": {"use_angles": True}, "rms-no-arm": {"arm_weight": 0.0},
               "rms-no-posture": {"posture_words": 0},
-              "rms-m8": {"neighbours": 8},
+              "rms-m8": {"neighbours": 8}, "rms-height": {"scale": "height"},
               "paper": {"normalisation": "paper", "use_angles": True, "neighbours": 3}}[request.param]
     return _fit(**params)
 
@@ -103,6 +103,8 @@ def test_descriptors_and_scores_equal_batch(model, tracks, together):
     got = _run(model, tracks, together)
     est = model
     C = len(est.classes_)
+    # the weighted forms without angles, torso or height scale, take the compiled lane
+    assert OnlineDetector(est)._rings.compiled == (est.normalisation == "rms" and not est.use_angles)
     for t, (st, k) in tracks.items():
         raw, valid = raw_descriptors(k, est.descriptor_config_)
         ref = est.weigh_descriptors(raw[valid])

@@ -167,8 +167,9 @@ def round_pixels(seq: SkeletonSequence) -> SkeletonSequence:
 
 def model_detector(model) -> Callable[[SkeletonSequence], list]:
     """``detect(seq) -> events`` of a gesture model (a ``GestureModel`` or a fitted
-    ``BagOfGesturelets``), each track on its own; another joint set than the model's goes through
-    the canonical joints, as ``gesturelets detect`` does."""
+    ``BagOfGesturelets``), each track on its own (re-timed to the model's frame rate where it has
+    one); another joint set than the model's goes through the canonical joints, as ``gesturelets
+    detect`` does."""
     est = getattr(model, "estimator", model)
     est._check_fitted()
     views: dict = {}
@@ -179,7 +180,7 @@ def model_detector(model) -> Callable[[SkeletonSequence], list]:
         out = []
         for t in seq.tracks:
             kp = t.keypoints if same else to_canonical(t.keypoints, seq.joint_set)
-            out += e.detect(kp, track=t.id, start_frame=t.start)
+            out += e.detect(kp, track=t.id, start_frame=t.start, fps=seq.fps)
         return out
 
     return detect
@@ -187,10 +188,11 @@ def model_detector(model) -> Callable[[SkeletonSequence], list]:
 
 def at_model_rate(detect: Callable[[SkeletonSequence], list], model_fps: float) -> Callable[[SkeletonSequence], list]:
     """``detect`` fed every track re-timed to ``model_fps`` (:class:`~.frame_rate.FrameRateAdapter`),
-    its events mapped back to the source's frame numbers."""
+    its events mapped back to the source's frame numbers: for a model without a rate of its own (one
+    with ``fps`` re-times itself, :func:`model_detector`)."""
     from dataclasses import replace
 
-    from gesturelets.recognition.frame_rate import resample_track, to_source_frames
+    from gesturelets.recognition.frame_rate import resample_track
 
     def run(seq: SkeletonSequence) -> list:
         if abs(seq.fps - model_fps) < 1e-9:
@@ -201,9 +203,9 @@ def at_model_rate(detect: Callable[[SkeletonSequence], list], model_fps: float) 
             if not len(kp):
                 continue
             one = SkeletonSequence(joint_set=seq.joint_set, space=seq.space, fps=float(model_fps), width=seq.width,
-                                   height=seq.height, tracks=[Track(t.id, 0, kp)], meta=seq.meta)
+                                   height=seq.height, tracks=[Track(t.id, adapter.first_k, kp)], meta=seq.meta)
             for e in detect(one):
-                a, b, em = to_source_frames(adapter, e.start, e.end, e.emitted)
+                a, b, em = adapter.source_frames(e.start, e.end, e.emitted)
                 out.append(replace(e, start=a, end=b, emitted=em))
         return out
 

@@ -137,6 +137,12 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         width), whose bins follow the main words' in every histogram and word table; 0: none.
     posture_weight : float, default=0.15
         The share of each frame's vote that goes to its posture words.
+    fps : float or None, default=None
+        The model's own frame rate: every track is re-timed to it before the descriptor, in
+        training (:func:`~.training.train_model`), offline (:meth:`detect` given the poses' rate)
+        and live (:class:`~.online.OnlineDetector`), so the model detects the same gestures at any
+        camera rate (:mod:`.frame_rate`). None: poses are read at whatever rate they come (models
+        written before this parameter).
 
     Attributes
     ----------
@@ -186,7 +192,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                  detector_tuning: str = "segments", max_tuning_frames: int = 12_000,
                  max_false_rate: float = 0.02, arm_weight: float = 1.5, cross_fit_folds: int = 2,
                  tuning_repeats: int = 6, part_histograms: int = 3, posture_words: int = 128,
-                 posture_weight: float = 0.15):
+                 posture_weight: float = 0.15, fps: float | None = None):
         self.variant = variant
         self.alpha = alpha
         self.beta = beta
@@ -219,6 +225,7 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         self.part_histograms = part_histograms
         self.posture_words = posture_words
         self.posture_weight = posture_weight
+        self.fps = fps
 
     # -- validation ------------------------------------------------------------------------
     def _check_params(self):
@@ -249,6 +256,9 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
                              f"got {self.detector_tuning!r}")
         if not (isinstance(self.max_false_rate, (int, float)) and 0.0 <= self.max_false_rate < 1.0):
             raise ValueError(f"max_false_rate must be within [0, 1), got {self.max_false_rate!r}")
+        if self.fps is not None and not (isinstance(self.fps, (int, float)) and not isinstance(self.fps, bool)
+                                         and np.isfinite(self.fps) and 1.0 <= self.fps <= 240.0):
+            raise ValueError(f"fps must be None or a frame rate within 1..240, got {self.fps!r}")
         if self.normalisation not in ("rms", "paper"):
             raise ValueError(f"normalisation must be 'rms' or 'paper', got {self.normalisation!r}")
         get_joint_set(self.joint_set)
@@ -692,20 +702,47 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
         e = np.exp(z)
         return e / e.sum(axis=1, keepdims=True)
 
-    def detect(self, poses: np.ndarray, track: int = 0, start_frame: int = 0) -> list:
-        """Offline detections on one track (the online state machine over batch scores)."""
+    def detect(self, poses: np.ndarray, track: int = 0, start_frame: int = 0, fps: float | None = None,
+               times: np.ndarray | None = None, origin: float = 0.0) -> list:
+        """Offline detections on one track from absolute frame ``start_frame`` (the online state
+        machine over batch scores). A model with its own rate (``self.fps``) re-times the track to it
+        first when given the poses' rate ``fps`` (or each frame's time in seconds, ``times``; the
+        model's clock starts at ``origin``), as the online detector does, and its events are in the
+        poses' frame numbers (:mod:`.frame_rate`)."""
+        if self.fps is None or (fps is None and times is None):
+            return self._detect_frames(poses, track, start_frame)
+        from dataclasses import replace
+
+        from gesturelets.recognition.frame_rate import resample_track
+
+        model_poses, adapter = resample_track(np.asarray(poses), start_frame, fps, self.fps, times, origin)
+        # the model frames the adapter produced: across a gap it skips some, which the online
+        # detector never sees, so they are not scored here either
+        produced = np.flatnonzero((model_poses[..., -1] > 0).any(axis=1))
+        if not len(produced):
+            return []
+        found = self._detect_frames(model_poses[produced], track, produced + adapter.first_k)
+        return [replace(e, start=a, end=b, emitted=em) for e in found
+                for a, b, em in [adapter.source_frames(e.start, e.end, e.emitted)]]
+
+    def _detect_frames(self, poses: np.ndarray, track: int, start_frame) -> list:
+        """:meth:`detect` without re-timing; ``start_frame`` the first frame's number, or every
+        frame's (an increasing array)."""
         from gesturelets.recognition.online import DetectionCore, Detection
 
         s, u, valid = self.frame_scores(poses)
         core = DetectionCore.from_estimator(self, capacity=1)
         slot = np.array([0])
         events = []
+        ids = (np.arange(len(poses)) + int(start_frame)) if np.ndim(start_frame) == 0 else np.asarray(start_frame)
+        ids = ids.astype(np.int64).tolist()
         frames = np.flatnonzero(valid)
-        last = start_frame + len(poses) - 1
-        for k, t in enumerate(frames):
+        n = len(poses)
+        last = ids[-1] if n else int(start_frame)
+        for t in frames.tolist():
             # the online detector sees frame t's descriptor when frame t + 2 arrives
-            emitted = min(start_frame + t + 2, last)
-            events += core.step(slot, np.array([start_frame + t]), s[t:t + 1], u[t:t + 1], emitted)
+            emitted = ids[min(t + 2, n - 1)]
+            events += core.step(slot, np.array([ids[t]]), s[t:t + 1], u[t:t + 1], emitted)
         events += core.finish(0, last)
         return [Detection(track=track, label=str(self.classes_[c]), start=a, end=b, emitted=e, score=sc,
                           probability=p) for (_, c, a, b, e, sc, p) in events]

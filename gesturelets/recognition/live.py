@@ -106,11 +106,16 @@ class LiveDetector:
     events the old detector still held (armed, or widened past the frames it had seen) come out
     with the next update instead of being lost. ``warn`` receives what the stream's client should
     be told (each message once). Not thread-safe: one call at a time.
+
+    A model with its own frame rate re-times every track to it (:mod:`.frame_rate`) by the frames'
+    ``time`` given to :meth:`update` (a live stream's timestamps, so dropped frames keep their place
+    in time), else ``frame_index / fps``.
     """
 
     def __init__(self, track_timeout: int = TRACK_TIMEOUT_FRAMES,
-                 warn: Callable[[str], None] | None = None) -> None:
+                 warn: Callable[[str], None] | None = None, fps: float = 30.0) -> None:
         self.track_timeout = int(track_timeout)
+        self.fps = float(fps)
         self._warn = warn if warn is not None else log.warning
         self._warned: set[str] = set()
         self.detector: OnlineDetector | None = None
@@ -129,7 +134,7 @@ class LiveDetector:
         if model is None or (labels is not None and not labels):
             return
         est = estimator_of(model)
-        self.detector = OnlineDetector(est, labels=labels, min_probability=min_probability)
+        self.detector = OnlineDetector(est, labels=labels, min_probability=min_probability, source_fps=self.fps)
         self._target = model_joint_set(est)
         self._mappings.clear()
         self._last_seen.clear()
@@ -146,10 +151,11 @@ class LiveDetector:
         return self._mappings[joint_set]
 
     def update(self, frame_index: int, poses: Mapping[int, np.ndarray], joint_set: str,
-               ended: Iterable[int] = ()) -> list[Detection]:
+               ended: Iterable[int] = (), time: float | None = None) -> list[Detection]:
         """Feed one frame: ``poses`` maps track id -> ``(J, C)`` pose of ``joint_set``; ``ended``: tracks
-        the tracker reports gone. Returns the detections emitted now (those carried over a model
-        switch and those of dropped tracks first)."""
+        the tracker reports gone; ``time``: the frame's time in seconds (default ``frame_index / fps``).
+        Returns the detections emitted now (those carried over a model switch and those of dropped
+        tracks first)."""
         index = int(frame_index)
         seen = self._last_seen
         for t in poses:
@@ -179,7 +185,7 @@ class LiveDetector:
                 return out
             if not mapping.identity:
                 poses = {t: mapping(p) for t, p in poses.items()}
-        found = detector.update(index, poses)
+        found = detector.update(index, poses, time)
         return out + found if out else found
 
     def drop_tracks(self, tracks: Iterable[int]) -> list[Detection]:
@@ -208,7 +214,7 @@ def detect_sequence(model: GestureModel | BagOfGesturelets, seq: SkeletonSequenc
     """Run the online detector frame by frame over every track of ``seq``, each track dropped at its
     last frame (its gesture ends with it)."""
     est, canonical = recording_reader(model, [seq.joint_set])
-    live = LiveDetector()
+    live = LiveDetector(fps=seq.fps or 30.0)
     live.set_model(est, labels, min_probability)
     tracks = [(t.id, t.start, to_canonical(t.keypoints, seq.joint_set) if canonical else t.keypoints)
               for t in seq.tracks]

@@ -9,7 +9,7 @@ threshold ("armed") and for how many frames the score has been negative since.
   frames (hip-centred joints, scale, frame id) in :class:`_Rings`; the window's centre frame gets
   :func:`~.descriptor.window_features`, then the block weights: the values are the batch
   descriptor's. One state, two ways to advance it: the usual descriptor (weighted blocks, no joint
-  angles, the torso as scale) goes through the compiled kernels (:mod:`.online_kernels`: pose to
+  angles, the torso or the height as scale) goes through the compiled kernels (:mod:`.online_kernels`: pose to
   canonical joints, the ring, the descriptor, its nearest words and their soft-weighted word-table
   terms in one call for all the frame's tracks), because per-call numpy overhead was most of the
   cost; the other forms, which the kernels do not implement, through numpy built from the batch
@@ -39,14 +39,20 @@ from operator import add, ge, not_
 
 import numpy as np
 
-from gesturelets.recognition.descriptor import (DERIVATIVE_KERNELS, HIP, HIPS_RATIO, N_ANGLES, SHOULDER_RATIO,
+from gesturelets.recognition.descriptor import (DERIVATIVE_KERNELS, HEIGHT_RATIO, HIP, HIPS_RATIO, N_ANGLES, SHOULDER_RATIO,
                                                 arm_indices, canonical_coords, canonical_sources, fill_unseen,
                                                 hip_centred, joint_angles, scale_measurement, weight_vector,
                                                 window_features)
+from gesturelets.recognition.frame_rate import FrameRateAdapter
 from gesturelets.skeletons.joints import get_joint_set
 from gesturelets.recognition.online_kernels import canonical_into, pose_frame, scored_terms, track_frame
 
-__all__ = ["Detection", "DetectionCore", "OnlineDetector", "warm_up", "warm_up_in_background", "warming_up", "widen"]
+__all__ = ["ADAPTER_HISTORY", "Detection", "DetectionCore", "OnlineDetector", "warm_up", "warm_up_in_background", "warming_up", "widen"]
+
+
+#: source frames each track's frame-rate adapter remembers to map events back (20 s at 30 fps; an
+#: event that starts earlier starts at the oldest of them)
+ADAPTER_HISTORY = 600
 
 
 @dataclass
@@ -349,8 +355,8 @@ class _Rings:
     frame (:func:`~.descriptor.window_features`).
 
     Two ways to push a frame into this one state (why: the module docstring): :meth:`push_compiled`
-    for the usual descriptor (``compiled``), :meth:`push_numpy` for the other forms (joint angles,
-    the paper's unit norm, capped blocks, the height scale)."""
+    for the usual descriptor (``compiled``: weighted blocks, torso or height scale), :meth:`push_numpy`
+    for the other forms (joint angles, the paper's unit norm, capped blocks)."""
 
     def __init__(self, est, capacity: int = 8):
         cfg = est.descriptor_config_
@@ -369,13 +375,14 @@ class _Rings:
         assert HIP == 14
         self.estimator = est
         weighted = est.normalisation == "rms" and not est.block_clip
-        self.compiled = weighted and not self.angles and cfg.scale == "torso"
+        self.compiled = weighted and not self.angles
         if self.compiled:  # the weighted descriptor directly: the kept blocks in order, times w
             _, w = weight_vector(D, est.alpha, est.beta, est.gamma, est.normalisation, est.rms_,
                                  est.use_angles, est.arm_weight)
             self.width = len(w)
             self._layout = np.array([self.nq, self.scol, self.ccol, self.fcol, self.np], dtype=np.int64)
-            self._consts = np.array([self.a, self.b, SHOULDER_RATIO, HIPS_RATIO])
+            self._consts = np.array([self.a, self.b, SHOULDER_RATIO, HIPS_RATIO,
+                                     HEIGHT_RATIO if cfg.scale == "height" else 0.0])
             arm_j, arm_s = arm_indices(D) if est.arm_weight else ([], [])
             self._arm_j = np.asarray(arm_j, dtype=np.int64)
             self._arm_s = np.asarray(arm_s, dtype=np.int64)
@@ -515,13 +522,24 @@ class OnlineDetector:
 
     ``model`` is a :class:`~.model_io.GestureModel` or a fitted :class:`~.estimator.BagOfGesturelets`;
     ``labels`` restricts the labels reported; ``min_probability`` drops less certain events.
-    A track not updated for ``max_idle_frames`` frames is flushed and forgotten."""
+    A track not updated for ``max_idle_frames`` frames is flushed and forgotten.
+
+    A model with its own frame rate (``estimator.fps``) gets every track re-timed to it
+    (:class:`~.frame_rate.FrameRateAdapter` per track, :mod:`.frame_rate`): ``update`` takes each
+    frame's ``time`` in seconds (a live stream's timestamps), or ``frame_index / source_fps``; the
+    model's clock starts at ``origin`` (default: the first frame's time, 0 s for frame numbers). The events' frames are the
+    stream's own frame numbers, as :meth:`~.estimator.BagOfGesturelets.detect` gives them offline."""
 
     def __init__(self, model, labels=None, min_probability: float = 0.0, max_idle_frames: int = 90,
-                 emit_neutral: bool = False):
+                 emit_neutral: bool = False, source_fps: float | None = None, origin: float | None = None):
         est = getattr(model, "estimator", model)
         est._check_fitted()
         self.estimator = est
+        self.model_fps = None if getattr(est, "fps", None) is None else float(est.fps)
+        if source_fps is not None and not (source_fps > 0 and np.isfinite(source_fps)):
+            raise ValueError(f"source_fps must be a positive frame rate, got {source_fps!r}")
+        self.source_fps = None if source_fps is None else float(source_fps)
+        self._origin = None if origin is None else float(origin)
         self.labels = None if labels is None else {str(l) for l in labels}
         if self.labels is not None:
             unknown = self.labels - set(map(str, est.classes_))
@@ -571,6 +589,9 @@ class OnlineDetector:
         self.reset()
 
     def reset(self):
+        # re-timing to the model's rate: per track its adapter and the last stream frame it was seen in
+        self._adapters: dict | None = None if self.model_fps is None else {}
+        self._source_seen: dict[int, int] = {}
         self._rings = _Rings(self.estimator, capacity=8)
         self._core = DetectionCore.from_estimator(self.estimator, capacity=8, emit_neutral=self.emit_neutral)
         self._slots: dict[int, int] = {}
@@ -670,13 +691,63 @@ class OnlineDetector:
             events += self._core._step(slot_list, fids[k:k + 1], rows[k:k + 1], crows[k:k + 1], emitted, self._bias)
         return events
 
-    def update(self, frame_index: int, poses: dict) -> list[Detection]:
+    def update(self, frame_index: int, poses: dict, time: float | None = None) -> list[Detection]:
         """Feed one frame: ``poses`` maps track id -> ``(J, C)`` pose in the model's joint set
-        (absent tracks are simply not updated). Returns the detections emitted at this frame."""
-        f = int(frame_index)
+        (absent tracks are simply not updated); ``time``: the frame's time in seconds (read by a
+        model with its own frame rate; default ``frame_index / source_fps``). Returns the detections
+        emitted at this frame."""
+        if self._adapters is not None:
+            return self._update_retimed(int(frame_index), poses, time)
+        return self._update(int(frame_index), poses)
+
+    def _update_retimed(self, f: int, poses: dict, time: float | None) -> list[Detection]:
+        """:meth:`update` of a model with its own rate: each track's frames through its adapter, the
+        model frames they complete stepped in order (the tracks of one model frame together), the
+        events mapped back to the stream's frames; tracks idle by the stream's frames."""
+        if time is None:
+            if self.source_fps is None:
+                raise ValueError("this model re-times tracks to its own frame rate: give each frame's time "
+                                 "(seconds) or the stream's frame rate (source_fps)")
+            time = f / self.source_fps
+            if self._origin is None:  # frame numbers: frame 0 at 0 s, as recordings are read offline
+                self._origin = 0.0
+        elif self._origin is None:
+            self._origin = float(time)
+        adapters, seen = self._adapters, self._source_seen
+        rows: dict[int, dict] = {}
+        for t, p in poses.items():
+            seen[t] = f
+            ad = adapters.get(t)
+            if ad is None:
+                ad = adapters[t] = FrameRateAdapter(self.model_fps, origin=self._origin, keep=ADAPTER_HISTORY)
+            p = np.asarray(p)
+            if p.ndim != 2 or not (p[:, -1] > 0).any():
+                if p.ndim != 2:
+                    raise ValueError(f"poses must have shape ({self._J}, 3|4) for joint set {self._joint_set!r}, "
+                                     f"got {p.shape}")
+                continue  # not seen in this frame (as offline: such a frame is not fed)
+            for k, q in ad.push(f, p, time):
+                rows.setdefault(k, {})[t] = q
+        out: list[Detection] = []
+        for k in sorted(rows):
+            out += self._update(k, rows[k], check_idle=False)
+        if out:
+            out = [self._to_source(e) for e in out]
+        if f >= self._next_idle_check and self.max_idle_frames >= 0:
+            self._next_idle_check = f + 1 + self.max_idle_frames // 4
+            for t in [t for t, last in seen.items() if f - last > self.max_idle_frames]:
+                out += self.drop_track(t)
+        return out
+
+    def _to_source(self, e: Detection) -> Detection:
+        a, b, em = self._adapters[e.track].source_frames(e.start, e.end, e.emitted)
+        e.start, e.end, e.emitted = a, b, em
+        return e
+
+    def _update(self, f: int, poses: dict, check_idle: bool = True) -> list[Detection]:
         n = len(poses)
         if not n:
-            return self._check_idle(f, [])
+            return self._check_idle(f, []) if check_idle else []
         rings = self._rings
         slots_of = self._slots
         if n == 1:  # one person (the usual case): no stacking, no sorting
@@ -714,7 +785,7 @@ class OnlineDetector:
             events = self._step(ps, d, fids, f, row=row)
             if events:
                 out = self._wrap(events, {s: t for t, s in slots_of.items()})
-        return self._check_idle(f, out)
+        return self._check_idle(f, out) if check_idle else out
 
     def _push_numpy(self, sl: list, can: np.ndarray, f: int):
         """:meth:`_Rings.push_numpy` (descriptor forms the kernels do not take). Returns (slots,
@@ -738,6 +809,9 @@ class OnlineDetector:
         """Forget a track; its pending frames are scored (padded with its last frame) and an armed
         gesture is emitted. Returns those last detections."""
         slot = self._slots.get(track_id)
+        if self._adapters is not None:
+            self._source_seen.pop(track_id, None)
+            adapter = self._adapters.pop(track_id, None)
         if slot is None:
             return []
         events = []
@@ -747,6 +821,9 @@ class OnlineDetector:
             events += self._step([slot], d, ids, last, one_by_one=True)
         events += self._core.finish(slot, last)
         out = self._wrap(events, {slot: track_id})
+        if self._adapters is not None and out:
+            for e in out:
+                e.start, e.end, e.emitted = adapter.source_frames(e.start, e.end, e.emitted)
         del self._slots[track_id]
         self._rings.reset_slot(slot)
         self._free.append(slot)
@@ -757,6 +834,9 @@ class OnlineDetector:
         out = []
         for t in list(self._slots):
             out += self.drop_track(t)
+        if self._adapters is not None:
+            self._adapters.clear()
+            self._source_seen.clear()
         return out
 
 

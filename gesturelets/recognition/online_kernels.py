@@ -22,7 +22,8 @@ import numpy as np
 from numba import njit
 
 # canonical joints (numba reads these globals as constants when it compiles)
-from gesturelets.recognition.descriptor import HIP, L_HIP, L_SHOULDER, NECK, POSTURE_CLIP, POSTURE_P_INDEX, R_HIP, R_SHOULDER
+from gesturelets.recognition.descriptor import (HEAD, HIP, L_ANKLE, L_HIP, L_SHOULDER, NECK, POSTURE_CLIP, POSTURE_P_INDEX,
+                                                R_ANKLE, R_HIP, R_SHOULDER)
 
 _P_NECK, _P_LS, _P_RS = POSTURE_P_INDEX
 
@@ -81,16 +82,18 @@ def track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts
     (at most 3); ``ring`` (cap, 6, F) the last five valid frames and a scratch row, each
     ``[q (15·D) | scale | scale measurement | frame id]`` at the columns ``layout`` = (nq, scale
     column, measurement column, frame column, P width); ``scale0`` / ``cand0`` the scale state of a
-    slot with no valid frame yet. ``consts`` = (a, 1 - a, the shoulder and hip-width ratios).
+    slot with no valid frame yet. ``consts`` = (a, 1 - a, the shoulder and hip-width ratios, the
+    height ratio: 0 for the torso scale).
 
     The scale measurement is the torso (neck to hip centre), else the shoulder width, else the hip
-    width, times their ratio; a never-seen joint sits on the hip centre (the mean of the known joints
+    width, times their ratio; with the height scale, the head to the mid-ankle over the height ratio
+    where the head and both ankles are seen in this frame; a never-seen joint sits on the hip centre (the mean of the known joints
     while the hip centre has never been seen). ``ok[i]`` is set for a slot whose frame two pushes back
     now has its window: ``out_d[i]`` gets that frame's weighted descriptor (``w``; P, both
     derivatives, the arm block at ``arm_joint`` less ``arm_shoulder``), ``out_fid[i]`` its frame id.
     ``raw`` is scratch of the descriptor's width."""
     nq, scol, ccol, fcol, npos = layout[0], layout[1], layout[2], layout[3], layout[4]
-    a, b, shoulder_ratio, hips_ratio = consts[0], consts[1], consts[2], consts[3]
+    a, b, shoulder_ratio, hips_ratio, height_ratio = consts[0], consts[1], consts[2], consts[3], consts[4]
     D = can.shape[2]
     n_arm = arm_joint.shape[0]
     F = ring.shape[2]
@@ -109,6 +112,15 @@ def track_push(can, slots, fid, last, count, ring, scale0, cand0, layout, consts
                 m = _dist(last, s, L_HIP, R_HIP) * hips_ratio
         if not m > 1e-9:
             m = np.nan
+        if height_ratio > 0.0 and can[i, HEAD, 0] == can[i, HEAD, 0] and can[i, L_ANKLE, 0] == can[i, L_ANKLE, 0] \
+                and can[i, R_ANKLE, 0] == can[i, R_ANKLE, 0]:
+            t2 = 0.0
+            for c in range(D):
+                v = last[s, HEAD, c] - 0.5 * (last[s, L_ANKLE, c] + last[s, R_ANKLE, c])
+                t2 += v * v
+            h = np.sqrt(t2) / height_ratio
+            if h > 1e-9:
+                m = h
         c0 = count[s]
         cand = ring[s, 4, ccol] if c0 > 0 else cand0[s]
         sc = ring[s, 4, scol] if c0 > 0 else scale0[s]
