@@ -218,3 +218,32 @@ def test_fps_param_saved_and_checked(at15, tmp_path):
     with pytest.raises(ValueError, match="fps"):
         BagOfGesturelets(fps=0.5)._check_params()
     assert BagOfGesturelets().get_params()["fps"] is None
+
+
+def test_trained_at_15_same_events_at_any_input_rate():
+    """A model trained at 15 fps (train_model re-times the 30-fps clips) run over one recording given
+    at 30, 15, 10 and 5 fps: live equals offline at each rate, the 30-fps events are the 15-fps ones
+    and at 10 and 5 fps nearly all of them (same gesture, overlapping in seconds)."""
+    from gesturelets.recognition.live import detect_sequence
+    from gesturelets.recognition.training import train_model
+    from gesturelets.skeletons.sequence_file import SkeletonSequence, Track
+
+    model = train_model(generate_clips(12, seed=31, labels=LABELS, fps=30.0),
+                        {"codebook_size": 100, "random_state": 0, "fps": 15.0})
+    assert model.estimator.fps == 15.0 and model.training["fps"] == [30.0]
+    clips = generate_clips(3, seed=32, labels=LABELS, fps=30.0)
+    order = np.random.default_rng(3).permutation(len(clips))
+    rec = np.concatenate([clips[i].tracks[0].keypoints for i in order])
+    spans = {}
+    for fps in (30.0, 15.0, 10.0, 5.0):
+        kp = rec[::int(round(30 / fps))]
+        seq = SkeletonSequence("coco17", "image", fps, 320, 240, [Track(0, 0, kp)]).validate()
+        live = detect_sequence(model, seq)
+        offline = model.estimator.detect(kp, 0, 0, fps=fps)
+        assert sorted(map(_key, live)) == sorted(map(_key, offline))
+        spans[fps] = [(d.label, d.start / fps, d.end / fps) for d in offline]
+    ref = spans[15.0]
+    assert len(ref) >= 5 and [e[:2] for e in spans[30.0]] == [e[:2] for e in ref]
+    for fps in (10.0, 5.0):
+        hit = [any(l == e[0] and a < e[2] and e[1] < b for l, a, b in spans[fps]) for e in ref]
+        assert sum(hit) / len(ref) >= 0.75, (fps, spans[fps], ref)

@@ -91,7 +91,8 @@ class FrameRateAdapter:
         if prev is not None and t < prev[1]:
             # the clock went back: the track goes on at its next model frame, on a grid moved with it
             self.origin = t - (self.last_k + 1) / self.model_fps
-        g = self.position(t)
+        mfps = self.model_fps
+        g = (t - self.origin) * mfps
         if prev is None or t < prev[1] or t - prev[1] > MAX_GAP_S:
             k = int(math.floor(g + _EPS))
             if self.last_k is not None and k <= self.last_k:
@@ -99,7 +100,7 @@ class FrameRateAdapter:
             out = [(k, pose)]
             g = max(g, float(k))  # positions stay ordered however the grid moved
         else:
-            g0 = self.position(prev[1])
+            g0 = (prev[1] - self.origin) * mfps
             p0 = prev[2]
             out = []
             k = self.last_k + 1
@@ -112,14 +113,12 @@ class FrameRateAdapter:
                 self.first_k = out[0][0]
             self.last_k = out[-1][0]
         self._prev = (frame, t, pose)
-        self._remember(frame, g)
-        return out
-
-    def _remember(self, frame: int, g: float) -> None:
-        self._frames.append(frame)
+        frames = self._frames
+        frames.append(frame)
         self._g.append(g)
-        if self.keep is not None and len(self._frames) > 2 * self.keep:
-            del self._frames[:-self.keep], self._g[:-self.keep]
+        if self.keep is not None and len(frames) > 2 * self.keep:
+            del frames[:-self.keep], self._g[:-self.keep]
+        return out
 
     def _produced(self, k: int) -> int:
         """Index of the source frame whose arrival produced model frame ``k`` (the first at or after it)."""

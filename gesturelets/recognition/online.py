@@ -721,16 +721,20 @@ class OnlineDetector:
             if ad is None:
                 ad = adapters[t] = FrameRateAdapter(self.model_fps, origin=self._origin, keep=ADAPTER_HISTORY)
             p = np.asarray(p)
-            if p.ndim != 2 or not (p[:, -1] > 0).any():
-                if p.ndim != 2:
-                    raise ValueError(f"poses must have shape ({self._J}, 3|4) for joint set {self._joint_set!r}, "
-                                     f"got {p.shape}")
+            if p.ndim != 2:
+                raise ValueError(f"poses must have shape ({self._J}, 3|4) for joint set {self._joint_set!r}, "
+                                 f"got {p.shape}")
+            if not any(c > 0 for c in p[:, -1].tolist()):
                 continue  # not seen in this frame (as offline: such a frame is not fed)
             for k, q in ad.push(f, p, time):
                 rows.setdefault(k, {})[t] = q
         out: list[Detection] = []
-        for k in sorted(rows):
-            out += self._update(k, rows[k], check_idle=False)
+        if len(rows) == 1:  # the usual case: every track's frame completes the same model frame
+            for k, group in rows.items():
+                out = self._update(k, group, check_idle=False)
+        else:
+            for k in sorted(rows):
+                out += self._update(k, rows[k], check_idle=False)
         if out:
             out = [self._to_source(e) for e in out]
         if f >= self._next_idle_check and self.max_idle_frames >= 0:

@@ -43,6 +43,11 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
         raise ValueError(f"unknown training parameter(s): {', '.join(sorted(unknown))}; "
                          f"known: {', '.join(PARAM_NAMES)}")
     seqs = list(sequences)
+    fps = sorted({float(s.fps) for s in seqs})  # the recordings' own rates
+    if params.get("fps") is not None:
+        # a model with its own rate learns from every recording re-timed to it, as it will see them
+        from gesturelets.recognition.frame_rate import retime_sequence
+        seqs = [retime_sequence(s, float(params["fps"])) for s in seqs]
     X, y, js = examples_from_sequences(seqs, params.pop("joint_set", None))
     if not X:
         raise ValueError("empty training set: the sequences have no labelled segments")
@@ -50,7 +55,6 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
     est = BagOfGesturelets(joint_set=js, **params)
     cb = (lambda f, msg="": progress(float(f), 1.0)) if progress else None
     est.fit(X, y, progress=cb, cancelled=cancelled)
-    fps = sorted({float(s.fps) for s in seqs})
     training = {
         "sequences": len(seqs), "examples": len(X), "frames": int(sum(len(x) for x in X)),
         "per_label": dict(sorted(Counter(y).items())), "joint_set": js,
