@@ -132,3 +132,23 @@ def test_console_script_detect_default_model(synth):
                         str(synth / "streams" / "stream_0000.json")], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "events" in json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_train_with_negatives(capsys, synth, workdir):
+    """--negatives: a recording's time outside the target segments (here a synthetic stream; its
+    gestures are targets) becomes neutral examples; with a budget and a mining round the model says
+    what each did; the progress goes to stderr with the elapsed time."""
+    out = workdir / "negmodel"
+    code, stdout, err = _run(capsys, "train", str(synth / "clips"), "--out", str(out), "--codebook", "40",
+                             "--negatives", str(synth / "streams"), "--max-false-per-minute", "2",
+                             "--hard-negative-rounds", "1", "--fps", "15")
+    assert code == 0, err
+    assert "train: 100%" in err and " s)" in err
+    doc = json.loads((out / "model.json").read_text())
+    tr = doc["training"]
+    assert tr["negatives"]["from_negative_data"] == 1 and tr["negatives"]["chunks"] > 0
+    assert tr["hard_negative_mining"]["rounds"] == 1 and doc["params"]["fps"] == 15.0
+    assert set(tr["false_alarm_budget"]["multipliers"]) == set(doc["labels"])
+    code, _, err = _run(capsys, "train", str(synth / "clips"), "--out", str(workdir / "bad"), "--codebook", "40",
+                        "--max-false-per-minute", "1")
+    assert code != 0 and "negative time" in err

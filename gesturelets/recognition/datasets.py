@@ -39,8 +39,18 @@ __all__ = [
     "DatasetError", "MSR_ACTIONS", "NTU_ACTIONS", "PKU_ACTIONS", "PKU_TARGETS", "PKU_INTERACTIONS", "KNOWN_PREFIXES",
     "MSR_KNOWN_BAD", "load_data", "load_msr_action3d", "load_ntu_skeleton", "load_pku_mmd", "load_openpose_json",
     "load_skeleton_files", "kinect2_intrinsics", "PKU_TAKE",
-    "labelled_examples", "project_pinhole",
+    "labelled_examples", "project_pinhole", "negative_runs", "negative_chunks", "target_labels",
+    "NEGATIVE_CHUNK_S", "NEGATIVE_MARGIN_S", "NEGATIVE_LABEL",
 ]
+
+#: negative time is cut into examples of this many seconds (about a gesture's length: a window the
+#: detector could fire on)
+NEGATIVE_CHUNK_S = 3.0
+#: target segments are widened by this much before the time around them counts as negative
+#: (labelled edges are a few frames off; the motion before a wave is not a non-wave)
+NEGATIVE_MARGIN_S = 0.25
+#: the label negative examples get (the estimator's neutral class)
+NEGATIVE_LABEL = "neutral"
 
 
 class DatasetError(SkeletonFormatError):
@@ -666,6 +676,8 @@ def load_pku_mmd(path, *, space: str = "image", width: int | None = None, height
             meta={"dataset": "pku-mmd", "recording": rec, "view": view, "name": f"{rec:04d}-{view}",
                   "file": os.path.basename(name.rsplit(":", 1)[-1]), "frames": n_frames,
                   "subject": (rec + 1) // 2, "actions": [codes[i] for i in order], "labelled": key in labels,
+                  # every action of a labelled take is labelled: the time between them is neither
+                  "fully_labelled": key in labels,
                   **({"mirrored": True} if sp == "image" else {})})
         if mirror:
             _unmirror(seq)
@@ -854,8 +866,76 @@ def load_data(spec, **options) -> list[SkeletonSequence]:
     return load_skeleton_files(path)
 
 
+def target_labels(sequences: Iterable[SkeletonSequence]) -> list[str]:
+    """The gesture labels of ``sequences``' segments: every label but the neutral one and ``other``
+    / ``other:...`` (what the estimator learns as gestures when not told its labels)."""
+    from gesturelets.recognition.estimator import is_negative_label
+
+    return sorted({g.label for s in sequences for g in s.segments
+                   if g.label != NEGATIVE_LABEL and not is_negative_label(g.label)})
+
+
+def negative_runs(seq: SkeletonSequence, targets: Iterable[str], *, margin_s: float = NEGATIVE_MARGIN_S,
+                  min_s: float = 0.5) -> list[tuple[int, int, np.ndarray]]:
+    """The negative time of a continuous recording: each stretch of a track outside every segment of
+    ``targets`` on that track (each widened by ``margin_s``), as ``(track id, first frame, (T, J, C)
+    keypoints)``; other actions, idling, transitions and a body that performs no target all count.
+    Frames where the body is unseen stay inside a stretch (the detector skips them) but a stretch
+    starts and ends seen; stretches under ``min_s`` are left out."""
+    targets = set(targets)
+    margin = int(round(float(margin_s) * seq.fps))
+    shortest = max(1, int(round(float(min_s) * seq.fps)))
+    out = []
+    for t in seq.tracks:
+        n = len(t.keypoints)
+        free = np.ones(n, bool)
+        for g in seq.segments:
+            if g.track == t.id and g.label in targets:
+                free[max(0, g.start - t.start - margin):max(0, min(n, g.end - t.start + margin))] = False
+        seen = (t.keypoints[..., -1] > 0).any(axis=1)
+        edges = np.diff(np.r_[0, free.astype(np.int8), 0])
+        for a, b in zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()):
+            on = np.flatnonzero(seen[a:b])
+            if not len(on):
+                continue
+            a, b = a + int(on[0]), a + int(on[-1]) + 1
+            if b - a >= shortest:
+                out.append((t.id, t.start + a, t.keypoints[a:b]))
+    return out
+
+
+def negative_chunks(sequences: Iterable[SkeletonSequence], targets: Iterable[str] | None = None, *,
+                    seconds: float = NEGATIVE_CHUNK_S, margin_s: float = NEGATIVE_MARGIN_S,
+                    joint_set: str | None = None):
+    """Negative examples from continuous recordings: their :func:`negative_runs` cut into pieces of
+    ``seconds`` (a last piece under half of that joins the one before it). ``targets``: the gestures
+    (default :func:`target_labels` of the sequences). Returns ``(X, groups)`` as
+    :func:`labelled_examples` does (``joint_set="canonical"`` maps every sequence to the canonical
+    joints)."""
+    seqs = list(sequences)
+    targets = target_labels(seqs) if targets is None else list(targets)
+    X, groups = [], []
+    for i, seq in enumerate(seqs):
+        size = max(2, int(round(float(seconds) * seq.fps)))
+        subj = seq.subject
+        for _, _, kp in negative_runs(seq, targets, margin_s=margin_s):
+            if joint_set == "canonical":
+                kp = to_canonical(kp, seq.joint_set)
+            elif joint_set is not None and joint_set != seq.joint_set:
+                raise ValueError(f"sequence {i} uses joint set {seq.joint_set!r}, not {joint_set!r}; pass "
+                                 f"joint_set='canonical' to map every set onto the canonical joints")
+            cuts = list(range(0, len(kp), size))
+            if len(cuts) > 1 and len(kp) - cuts[-1] < size // 2:
+                cuts.pop()
+            for a, b in zip(cuts, cuts[1:] + [len(kp)]):
+                X.append(np.asarray(kp[a:b], np.float32))
+                groups.append(f"seq{i}" if subj is None else subj)
+    return X, groups
+
+
 def labelled_examples(sequences: Iterable[SkeletonSequence], labels=None, *, joint_set: str | None = None,
-                      min_frames: int = 1):
+                      min_frames: int = 1, negatives: bool = False, targets: Iterable[str] | None = None,
+                      negative_s: float = NEGATIVE_CHUNK_S):
     """Every labelled segment as a training example.
 
     Returns ``(X, y, groups)``: ``X`` a list of ``(T, J, C)`` float32 arrays, ``y`` an array of labels,
@@ -863,7 +943,13 @@ def labelled_examples(sequences: Iterable[SkeletonSequence], labels=None, *, joi
     ``"seq<i>"``) for grouped cross-validation. ``labels``: keep only these labels. ``joint_set``:
     ``"canonical"`` maps every sequence to the canonical set (needed to mix joint sets); otherwise
     all sequences must share one joint set and space. Segments shorter than ``min_frames`` are dropped.
+
+    ``negatives=True``: the negative time of every sequence marked fully labelled
+    (``meta["fully_labelled"]``: its unlabelled time holds no gesture) is added as examples of
+    :data:`NEGATIVE_LABEL`, cut by :func:`negative_chunks` outside the segments of ``targets``
+    (default: ``labels`` but the negative ones, else :func:`target_labels`).
     """
+    sequences = list(sequences)
     keep = set(labels) if labels is not None else None
     X, y, groups = [], [], []
     kinds = set()
@@ -888,6 +974,16 @@ def labelled_examples(sequences: Iterable[SkeletonSequence], labels=None, *, joi
         if len(kinds) > 1:
             raise ValueError(f"sequences mix joint sets/spaces {sorted(kinds)}; pass joint_set='canonical' "
                              f"(and use one space)")
+    if negatives:
+        if targets is None:
+            targets = (target_labels(sequences) if keep is None else
+                       [l for l in keep if l in set(target_labels(sequences))])
+        for i, seq in enumerate(sequences):
+            if (seq.meta or {}).get("fully_labelled"):
+                NX, _ = negative_chunks([seq], targets, seconds=negative_s, joint_set=joint_set)
+                X += NX
+                y += [NEGATIVE_LABEL] * len(NX)
+                groups += [f"seq{i}" if seq.subject is None else seq.subject] * len(NX)
     return X, np.asarray(y, dtype=object), np.asarray(groups, dtype=object)
 
 

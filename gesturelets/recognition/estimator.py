@@ -728,16 +728,21 @@ class BagOfGesturelets(ClassifierMixin, BaseEstimator):
     def _detect_frames(self, poses: np.ndarray, track: int, start_frame) -> list:
         """:meth:`detect` without re-timing; ``start_frame`` the first frame's number, or every
         frame's (an increasing array)."""
+        return self.detect_scored(self.frame_scores(poses), track, start_frame)
+
+    def detect_scored(self, scored: tuple, track: int = 0, start_frame=0) -> list:
+        """:meth:`detect` (without re-timing) from one track's :meth:`frame_scores`: what runs the
+        state machine again without scoring again (e.g. for other thresholds, on a copy)."""
         from gesturelets.recognition.online import DetectionCore, Detection
 
-        s, u, valid = self.frame_scores(poses)
+        s, u, valid = scored
         core = DetectionCore.from_estimator(self, capacity=1)
         slot = np.array([0])
         events = []
-        ids = (np.arange(len(poses)) + int(start_frame)) if np.ndim(start_frame) == 0 else np.asarray(start_frame)
+        n = len(valid)
+        ids = (np.arange(n) + int(start_frame)) if np.ndim(start_frame) == 0 else np.asarray(start_frame)
         ids = ids.astype(np.int64).tolist()
         frames = np.flatnonzero(valid)
-        n = len(poses)
         last = ids[-1] if n else int(start_frame)
         for t in frames.tolist():
             # the online detector sees frame t's descriptor when frame t + 2 arrives

@@ -18,7 +18,7 @@ import numpy as np
 from gesturelets.recognition.cancellation import check_cancelled
 
 __all__ = ["kadane", "learn_thresholds", "first_frames", "tune_detector", "SHIFT_STEPS", "THRESHOLD_STEPS",
-           "LEAD_STEPS", "TAIL_STEPS"]
+           "LEAD_STEPS", "TAIL_STEPS", "BUDGET_STEPS", "false_events_per_minute", "budget_thresholds"]
 
 # the grids tune_detector searches: shifts in units of a class's frame-score spread, thresholds as
 # multiples of the learned one, and event widenings (see online.widen) as fractions of its length
@@ -26,6 +26,9 @@ SHIFT_STEPS = (0.0, 0.15, 0.3, 0.5, 0.75)
 THRESHOLD_STEPS = (0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
 LEAD_STEPS = (0.0, 0.2, 0.4, 0.6)
 TAIL_STEPS = (0.0, 0.2, 0.4)
+# the threshold multipliers budget_thresholds tries, least first (measured on PKU-MMD validation
+# negatives: 1.25-2.5 brought most gestures to 0.08 false events a minute; docs/accuracy.md)
+BUDGET_STEPS = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
 
 
 def kadane(scores: np.ndarray) -> tuple[float, int, int]:
@@ -250,3 +253,65 @@ def tune_detector(streams, thresholds, weight_factor: float, wait: int, neutral_
     if neutral_index >= 0:
         ext[neutral_index] = 0.0  # never emitted
     return cand_shift[k], out_theta, ext
+
+
+def _scaled(est, multipliers):
+    """A shallow copy of a fitted estimator with its event thresholds multiplied per class."""
+    import copy
+
+    other = copy.copy(est)
+    other.thresholds_ = np.asarray(est.thresholds_, dtype=np.float64) * np.asarray(multipliers, dtype=np.float64)
+    return other
+
+
+def false_events_per_minute(est, tracks, fps: float, steps=(1.0,), cancelled=None) -> tuple[np.ndarray, float]:
+    """Every event the detector raises on negative time is false: per threshold multiplier in
+    ``steps`` (every class's thresholds times it) and class, the events a minute over ``tracks``
+    (``(T, J, C)`` keypoints of negative time at the model's rate ``fps``). Each track is scored
+    once; the state machine runs once per step. Returns ``(rates (len(steps), C), minutes)``."""
+    C = len(est.classes_)
+    index = {str(c): i for i, c in enumerate(est.classes_)}
+    counts = np.zeros((len(steps), C))
+    frames = 0
+    for kp in tracks:
+        scored = est.frame_scores(kp)
+        frames += len(kp)
+        for i, m in enumerate(steps):
+            for e in _scaled(est, np.full(C, m)).detect_scored(scored):
+                counts[i, index[e.label]] += 1
+        check_cancelled(cancelled)
+    minutes = frames / float(fps) / 60.0
+    return counts / max(minutes, 1e-9), minutes
+
+
+def budget_thresholds(est, tracks, fps: float, max_false_per_minute: float, steps=BUDGET_STEPS,
+                      cancelled=None) -> dict:
+    """Raise each gesture's event threshold to the least multiplier in ``steps`` that keeps its
+    false events a minute on real negative time (``tracks``, as :func:`false_events_per_minute`)
+    within ``max_false_per_minute``; a gesture over budget at every step takes the largest. The
+    thresholds of ``est`` change in place (other classes' events barely interact: one state machine
+    per class, the neutral class aside); the rates are measured again with the chosen multipliers.
+    Returns what was done, for the model's training summary."""
+    budget = float(max_false_per_minute)
+    if not (budget >= 0 and np.isfinite(budget)):
+        raise ValueError(f"max_false_per_minute must be a number >= 0, got {max_false_per_minute!r}")
+    steps = sorted(float(v) for v in steps)
+    if not steps or steps[0] <= 0:
+        raise ValueError("budget steps must be positive multipliers")
+    rates, minutes = false_events_per_minute(est, tracks, fps, steps, cancelled)
+    C = len(est.classes_)
+    pick = np.zeros(C, int)
+    for c in range(C):
+        ok = np.flatnonzero(rates[:, c] <= budget + 1e-12)
+        pick[c] = int(ok[0]) if len(ok) else len(steps) - 1
+    mult = np.array([steps[k] for k in pick])
+    if getattr(est, "neutral_index_", -1) >= 0:
+        mult[est.neutral_index_] = 1.0  # never emitted
+    before = rates[0] if steps[0] == 1.0 else false_events_per_minute(est, tracks, fps, (1.0,))[0][0]
+    est.thresholds_ = np.asarray(est.thresholds_, dtype=np.float64) * mult
+    after = false_events_per_minute(est, tracks, fps, (1.0,), cancelled)[0][0]
+    names = [str(c) for c in est.classes_]
+    return {"max_false_per_minute": budget, "negative_minutes": round(minutes, 2),
+            "multipliers": dict(zip(names, mult.round(4).tolist())),
+            "false_per_minute_before": dict(zip(names, before.round(4).tolist())),
+            "false_per_minute_after": dict(zip(names, after.round(4).tolist()))}

@@ -14,13 +14,24 @@ from gesturelets.recognition.default_model import (DEFAULT_MODEL_CANDIDATES, DEF
 
 
 def _progress(prefix: str):
-    state = {"last": -1}
+    """A progress callback for the terminal: a bar redrawn in place with the elapsed time on a
+    terminal, a line per percent otherwise (a log keeps every step)."""
+    state = {"last": -1, "t0": time.time()}
+    tty = sys.stderr.isatty()
 
     def cb(done, total=1.0, msg=""):
         pct = int(100 * float(done) / float(total or 1))
-        if pct != state["last"]:
-            state["last"] = pct
-            print(f"{prefix}: {pct:3d}%", file=sys.stderr, flush=True)
+        if pct == state["last"]:
+            return
+        state["last"] = pct
+        elapsed = time.time() - state["t0"]
+        if tty:
+            bar = "#" * (pct * 30 // 100)
+            end = "\n" if pct >= 100 else ""
+            print(f"\r{prefix}: [{bar:<30s}] {pct:3d}% {elapsed / 60:5.1f} min", end=end, file=sys.stderr,
+                  flush=True)
+        else:
+            print(f"{prefix}: {pct:3d}% ({elapsed:.0f} s)", file=sys.stderr, flush=True)
     return cb
 
 
@@ -54,7 +65,7 @@ def _model_params(args) -> dict:
                       ("detector_tuning", "detector_tuning"), ("max_false_rate", "max_false_rate"),
                       ("arm_weight", "arm_weight"), ("tuning_repeats", "tuning_repeats"),
                       ("part_histograms", "part_histograms"), ("posture_words", "posture_words"),
-                      ("posture_weight", "posture_weight")):
+                      ("posture_weight", "posture_weight"), ("fps", "fps")):
         v = getattr(args, arg, None)
         if v is not None:
             params[name] = v
@@ -131,8 +142,11 @@ def _train(args) -> int:
     from gesturelets.recognition.estimator import PAPER_PARAMS
 
     params = {**(PAPER_PARAMS if args.paper_defaults else {}), **_model_params(args)}
+    negatives = _load(args.negatives) if args.negatives else []
     try:
-        model = train_model(seqs, params, progress=_progress("train"), name=args.name or Path(args.out).name)
+        model = train_model(seqs, params, progress=_progress("train"), name=args.name or Path(args.out).name,
+                            negatives=negatives, max_false_per_minute=args.max_false_per_minute,
+                            hard_negative_rounds=args.hard_negative_rounds)
     except ValueError as e:
         raise UserError(str(e)) from None
     save_model(model, args.out)
@@ -396,13 +410,25 @@ def _ints(text: str) -> list[int]:
 def register(sub) -> None:
     p = sub.add_parser("train", help="train a gesture model from labelled skeleton data",
                        description="Train a bag-of-gesturelets model. DATA: skeleton-sequence files/folders, "
-                                   "msr-action3d:PATH, ntu:PATH, openpose-json:PATH.")
+                                   "msr-action3d:PATH, ntu:PATH, pku-mmd:PATH, openpose-json:PATH.")
     p.add_argument("data", nargs="+", metavar="DATA")
     p.add_argument("--out", required=True, help="model folder to write")
     p.add_argument("--name", default=None)
     p.add_argument("--paper-defaults", action="store_true",
                    help="start from the paper's parameters (unit norm, angles, alpha 0.8, beta 0.4, K 2000) "
                         "instead of the measured-best defaults (rms blocks, alpha 3, beta 1.5, K 1000)")
+    p.add_argument("--negatives", nargs="+", default=None, metavar="DATA",
+                   help="continuous recordings whose time outside every target segment (other actions, idling, "
+                        "transitions, other people) becomes neutral examples; their target segments are not used")
+    p.add_argument("--max-false-per-minute", type=float, default=None, dest="max_false_per_minute",
+                   help="raise each gesture's threshold until it gives at most this many false events a minute "
+                        "on negative recordings held out of the fit (every 4th subject)")
+    p.add_argument("--hard-negative-rounds", type=int, default=0, dest="hard_negative_rounds",
+                   help="rounds of hard-negative mining: run the detector over the negative time, add what "
+                        "fires as negatives, fit again")
+    p.add_argument("--fps", type=float, default=None,
+                   help="the model's own frame rate: every recording is re-timed to it for training and every "
+                        "track live and offline (default: none, frames taken as they come)")
     _add_model_options(p)
     p.set_defaults(func=_train)
 
