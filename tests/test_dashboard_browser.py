@@ -12,6 +12,7 @@ import json
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 
 import httpx
@@ -544,3 +545,49 @@ def test_lost_stream_reconnects_by_itself_and_says_so(webcam_browser, tmp_path, 
         if again:
             again.stop()
         srv.stop()
+
+
+def test_labelling_marks_a_clip_fully_labelled(page):
+    """The labelling page's 'fully labelled' checkbox: saved to the clip at once, there after a
+    reload, unticked again; a change the server refuses (the clip was deleted meanwhile) puts the
+    tick back and says why."""
+    from playwright.sync_api import expect
+    from gesturelets.recognition.synthetic import generate_clips
+    from gesturelets.skeletons.sequence_file import sequence_to_dict
+
+    srv = page.server
+    seq = generate_clips(1, seed=9, labels=["waving"])[0]
+
+    def wait_for(http, cid, value):
+        for _ in range(100):
+            if http.get(f"/api/clips/{cid}").json()["fully_labelled"] is value:
+                return True
+            time.sleep(0.1)
+        return False
+
+    with api(srv) as http:
+        r = http.post("/api/clips", files={"file": ("fully.json", json.dumps(sequence_to_dict(seq)).encode(),
+                                                    "application/json")})
+        assert r.status_code == 202, r.text
+        cid = r.json()["clip"]["id"]
+        for _ in range(300):
+            if http.get(f"/api/clips/{cid}").json()["state"] == "ready":
+                break
+            time.sleep(0.2)
+    page.goto_hash(f"label/{cid}")
+    box = page.get_by_label("fully labelled")
+    expect(box).not_to_be_checked()
+    box.check()
+    with api(srv) as http:
+        assert wait_for(http, cid, True)
+        assert http.get(f"/api/clips/{cid}/fully-labelled").json() == {"fully_labelled": True}
+    page.reload()
+    expect(page.get_by_label("fully labelled")).to_be_checked()
+    shot(page, "labelling-fully-labelled")
+    page.get_by_label("fully labelled").uncheck()
+    with api(srv) as http:
+        assert wait_for(http, cid, False)
+        assert http.delete(f"/api/clips/{cid}").status_code == 204
+    page.get_by_label("fully labelled").click()
+    expect(page.locator(".page-label .msg.error")).to_contain_text("no clip with id")
+    expect(page.get_by_label("fully labelled")).not_to_be_checked()     # refused: the tick is gone again

@@ -133,3 +133,57 @@ def test_model_import_rejects_what_is_not_ours(live_server):
         assert r.status_code == 404 and "no model" in r.json()["detail"]
         r = http.post("/api/training", json={"dataset_id": "nope", "codebook_size": 1})
         assert r.status_code == 422 and "codebook_size" in r.json()["detail"]
+
+
+def test_fully_labelled_clip_is_negative_material(live_server):
+    """A clip marked fully labelled: its unlabelled time (here every frame of two people who do no
+    gesture) becomes neutral examples in training and negative time in evaluation; unmarked, the
+    same clip is refused as unlabelled."""
+    from test_service_api import skeleton_doc
+
+    with live_server.client(timeout=60) as http:
+        idle = upload_ready(http, "two people idling.json", json.dumps(skeleton_doc(frames=90, seed=3)).encode())
+        cid = idle["id"]
+        assert idle["fully_labelled"] is False
+        assert http.get(f"/api/clips/{cid}/fully-labelled").json() == {"fully_labelled": False}
+        train = _synthetic_uploads(http, 2, seed=4)
+        ds = http.post("/api/datasets", json={"name": "negatives", "clips":
+                       [{"clip_id": c["id"], "split": "train"} for c in train]
+                       + [{"clip_id": cid, "split": "test"}]}).json()
+        body = {"model_id": None, "dataset_id": ds["id"], "protocol": "continuous", "repeats": 1, "seed": 0}
+        r = http.post("/api/training", json={"dataset_id": ds["id"], "name": "neg", "codebook_size": 16})
+        assert r.status_code == 202, r.text
+        job = wait_job(http, r.json()["id"], timeout=180)
+        assert job["state"] == "succeeded", job
+        plain = http.get(f"/api/models/{job['result']['model_id']}").json()
+        assert "negatives" not in plain["summary"]
+        body["model_id"] = plain["id"]
+        r = http.post("/api/evaluations", json=body)
+        assert r.status_code == 422 and "no labelled test clips" in r.json()["detail"]
+
+        for bad in ({}, {"fully_labelled": "maybe"}, {"fully_labelled": True, "x": 1}):
+            assert http.put(f"/api/clips/{cid}/fully-labelled", json=bad).status_code == 422
+        assert http.put("/api/clips/nope/fully-labelled", json={"fully_labelled": True}).status_code == 404
+        r = http.put(f"/api/clips/{cid}/fully-labelled", json={"fully_labelled": True})
+        assert r.status_code == 200 and r.json() == {"fully_labelled": True}
+        assert http.get(f"/api/clips/{cid}").json()["fully_labelled"] is True
+
+        r = http.post("/api/evaluations", json=body)
+        assert r.status_code == 202, r.text
+        job = wait_job(http, r.json()["id"], timeout=180)
+        assert job["state"] == "succeeded", job["error"]
+        ev = http.get(f"/api/evaluations/{job['result']['evaluation_id']}").json()["result"]
+        assert ev["tracks"] == 2 and ev["frames"] == 180   # both people, every frame negative
+
+        # the idle clip moved to the train split: its time trains the neutral class
+        http.put(f"/api/datasets/{ds['id']}", json={"clips": [{"clip_id": c["id"], "split": "train"}
+                                                              for c in [*train, idle]]})
+        r = http.post("/api/training", json={"dataset_id": ds["id"], "name": "neg2", "codebook_size": 16})
+        job = wait_job(http, r.json()["id"], timeout=180)
+        assert job["state"] == "succeeded", job
+        model = http.get(f"/api/models/{job['result']['model_id']}").json()
+        neg = model["summary"]["negatives"]
+        assert neg["fully_labelled"] == 1 and neg["chunks"] >= 2
+        assert model["summary"]["per_label"]["neutral"] == plain["summary"]["per_label"]["neutral"] + neg["chunks"]
+        for m in (plain, model):
+            assert http.delete(f"/api/models/{m['id']}").status_code == 204

@@ -169,3 +169,33 @@ def test_extraction_runs_beside_a_training_job_and_training_cancels(live_server)
             assert job["state"] == "cancelled" and job["error"] == "cancelled by the user"
             assert job["target_id"] not in [m["id"] for m in http.get("/api/models").json()]
             assert not [p for p in (live_server.data_dir / "tmp").glob(f"train-{job['target_id']}-*")]
+
+
+def test_a_data_folder_from_before_fully_labelled_gets_the_column(tmp_path):
+    """A clips table written before the fully_labelled column: opening the folder adds it (every old
+    clip not fully labelled), and the clips keep everything else."""
+    from gesturelets.app.storage import Storage
+
+    db = tmp_path / "gesturelets.sqlite3"
+    with sqlite3.connect(db) as c:
+        c.execute("""CREATE TABLE clips (
+            id TEXT PRIMARY KEY, name TEXT NOT NULL, kind TEXT NOT NULL, state TEXT NOT NULL,
+            progress REAL NOT NULL DEFAULT 0, error TEXT, frames INTEGER, fps REAL, width INTEGER, height INTEGER,
+            joint_set TEXT, space TEXT, tracks TEXT NOT NULL DEFAULT '[]', has_video INTEGER NOT NULL DEFAULT 0,
+            upload_file TEXT, upload_format TEXT, segments TEXT NOT NULL DEFAULT '[]', job_id TEXT,
+            meta TEXT NOT NULL DEFAULT '{}', created_at REAL NOT NULL)""")
+        c.execute("INSERT INTO clips (id, name, kind, state, segments, created_at) VALUES "
+                  "('c1', 'old', 'skeletons', 'ready', '[{\"track\": 0, \"label\": \"waving\", \"start\": 0, \"end\": 4}]', 1.0)")
+    st = Storage(tmp_path)
+    try:
+        clip = st.get_clip("c1")
+        assert clip.fully_labelled is False and clip.name == "old" and clip.segments[0]["label"] == "waving"
+        st.set_fully_labelled("c1", True)
+        assert st.get_clip("c1").fully_labelled is True
+    finally:
+        st.close()
+    st = Storage(tmp_path)   # opened again: the column is there once
+    try:
+        assert st.get_clip("c1").fully_labelled is True
+    finally:
+        st.close()

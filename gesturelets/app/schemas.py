@@ -104,6 +104,8 @@ class Clip(BaseModel):
     tracks: list[TrackSpan]
     has_video: bool
     segments: int = Field(0, description="number of labelled segments")
+    fully_labelled: bool = Field(False, description="every gesture in the clip is labelled: its unlabelled time "
+                                                    "counts as negative in training and evaluation")
     job_id: str | None
     created_at: datetime
 
@@ -113,7 +115,7 @@ class Clip(BaseModel):
                    progress=min(max(clip.progress or 0.0, 0.0), 1.0), error=clip.error, frames=clip.frames,
                    fps=clip.fps, width=clip.width, height=clip.height, joint_set=clip.joint_set,
                    tracks=clip.tracks or [], has_video=clip.has_video, segments=len(clip.segments or []),
-                   job_id=clip.job_id, created_at=ts(clip.created_at))
+                   fully_labelled=clip.fully_labelled, job_id=clip.job_id, created_at=ts(clip.created_at))
 
 
 class MediaLink(BaseModel):
@@ -142,6 +144,13 @@ class SegmentModel(BaseModel):
 class Labels(BaseModel):
     model_config = ConfigDict(extra="forbid")
     segments: list[SegmentModel] = Field(max_length=100_000)
+
+
+class FullyLabelled(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    fully_labelled: bool = Field(description="true: every gesture in the clip is labelled, so its time outside "
+                                             "the segments (other motion, idling, other people) is negative "
+                                             "material for training and evaluation")
 
 
 class DatasetClip(BaseModel):

@@ -51,7 +51,7 @@ CREATE TABLE IF NOT EXISTS clips (
     progress REAL NOT NULL DEFAULT 0, error TEXT, frames INTEGER, fps REAL, width INTEGER, height INTEGER,
     joint_set TEXT, space TEXT, tracks TEXT NOT NULL DEFAULT '[]', has_video INTEGER NOT NULL DEFAULT 0,
     upload_file TEXT, upload_format TEXT, segments TEXT NOT NULL DEFAULT '[]', job_id TEXT,
-    meta TEXT NOT NULL DEFAULT '{}', created_at REAL NOT NULL);
+    meta TEXT NOT NULL DEFAULT '{}', created_at REAL NOT NULL, fully_labelled INTEGER NOT NULL DEFAULT 0);
 CREATE TABLE IF NOT EXISTS datasets (
     id TEXT PRIMARY KEY, name TEXT NOT NULL, created_at REAL NOT NULL, updated_at REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS dataset_clips (
@@ -72,6 +72,9 @@ CREATE TABLE IF NOT EXISTS events (
     emitted INTEGER NOT NULL, score REAL, probability REAL);
 CREATE INDEX IF NOT EXISTS events_time ON events(time);
 """
+
+# columns added after a table was first released: (table, column, declaration)
+_ADDED_COLUMNS = (("clips", "fully_labelled", "INTEGER NOT NULL DEFAULT 0"),)
 
 _JSON_COLUMNS = {"result", "params", "tracks", "segments", "meta", "labels", "summary", "metrics"}
 
@@ -124,10 +127,12 @@ class ClipRecord:
     job_id: str | None
     meta: dict
     created_at: float
+    # every gesture in the clip is labelled: its unlabelled time is negative (training, evaluation)
+    fully_labelled: bool = False
 
     @classmethod
     def of(cls, row: dict) -> "ClipRecord":
-        return cls(**{**row, "has_video": bool(row["has_video"])})
+        return cls(**{**row, "has_video": bool(row["has_video"]), "fully_labelled": bool(row["fully_labelled"])})
 
 
 @dataclass(frozen=True)
@@ -260,6 +265,10 @@ class Storage:
         with self.tx() as c:
             for stmt in filter(None, (s.strip() for s in _SCHEMA.split(";"))):
                 c.execute(stmt)
+            # a data folder from before a column existed gets it, with its default
+            for table, column, decl in _ADDED_COLUMNS:
+                if column not in {r[1] for r in c.execute(f"PRAGMA table_info({table})")}:
+                    c.execute(f"ALTER TABLE {table} ADD COLUMN {column} {decl}")
             c.execute("INSERT OR IGNORE INTO meta(key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
 
     # -- plumbing -------------------------------------------------------------------------------------
@@ -430,6 +439,12 @@ class Storage:
     def set_segments(self, clip_id: str, segments: list[dict]) -> None:
         with self.tx() as c:
             n = c.execute("UPDATE clips SET segments=? WHERE id=?", (dump_json(segments), clip_id)).rowcount
+        if not n:
+            raise NotFound("clip", clip_id)
+
+    def set_fully_labelled(self, clip_id: str, value: bool) -> None:
+        with self.tx() as c:
+            n = c.execute("UPDATE clips SET fully_labelled=? WHERE id=?", (int(bool(value)), clip_id)).rowcount
         if not n:
             raise NotFound("clip", clip_id)
 

@@ -237,6 +237,7 @@ def _load_labelled(items: list[dict], rep: Reporter | None = None) -> list:
         seq = read_skeleton_file(it["path"])
         seq.segments = [Segment(int(s["track"]), str(s["label"]), int(s["start"]), int(s["end"]))
                         for s in it["segments"]]
+        seq.meta = {**(seq.meta or {}), "fully_labelled": bool(it.get("fully_labelled", False))}
         seq.validate()
         seqs.append(seq)
         if rep is not None:

@@ -48,12 +48,13 @@ _NEGATIVE = [SEGMENT_TYPES.index(k) for k in NEGATIVE_TYPES]
 
 
 def _examples(model, sequences):
-    """The labelled segments of ``sequences`` as the model reads them: (X, y, frame rate, estimator)."""
+    """The labelled segments of ``sequences`` as the model reads them, and the negative time of those
+    marked fully labelled in neutral pieces: (X, y, frame rate, estimator)."""
     from gesturelets.recognition.datasets import labelled_examples
 
     seqs = list(sequences)
     est, canonical = recording_reader(model, {s.joint_set for s in seqs})
-    X, y, _ = labelled_examples(seqs, joint_set="canonical" if canonical else None)
+    X, y, _ = labelled_examples(seqs, joint_set="canonical" if canonical else None, negatives=True)
     return X, [str(v) for v in y], _fps(seqs), est
 
 
@@ -224,10 +225,12 @@ def bootstrap_intervals(counts: np.ndarray, frames: np.ndarray, false: np.ndarra
             "false_alarms_per_min": _percentiles(fa, 3)}
 
 
-def _targets_present(est, mapped: list) -> list[str]:
+def _targets_present(est, mapped: list, every: bool = False) -> list[str]:
+    """The model's gestures the test data has; ``every``: all of them (negative time of fully
+    labelled recordings tests every gesture's false events)."""
     neutral = str(est.classes_[est.neutral_index_]) if est.neutral_index_ >= 0 else None
     targets = [str(c) for c in est.classes_ if str(c) != neutral]
-    present = [c for c in targets if c in mapped]
+    present = targets if every else [c for c in targets if c in mapped]
     if not present:
         raise ValueError(f"the test data has none of the model's gestures ({', '.join(targets)})")
     return present
@@ -260,7 +263,9 @@ def evaluate_continuous(model, sequences: Iterable[SkeletonSequence], progress: 
                         cancelled: Callable | None = None) -> dict:
     """Each labelled track as it was recorded (no concatenation, no shuffling): the detector runs
     over the whole track and Ward's metrics compare its events with the track's segments; every
-    frame outside a segment (transitions, unlabelled time) is negative time for every class.
+    frame outside a segment (transitions, unlabelled time) is negative time for every class. A
+    sequence marked fully labelled (``meta["fully_labelled"]``) runs every track, those without a
+    segment too (a second person, a recording of no gesture).
 
     Why beside ``streams``: the paper's protocol joins trimmed clips of different people, so the
     share of standing-still time is the share of neutral clips (a tenth of the synthetic test set),
@@ -268,20 +273,23 @@ def evaluate_continuous(model, sequences: Iterable[SkeletonSequence], progress: 
     gestures in between. A recording of that (``gesturelets synth --streams``, or a labelled session
     of one's own) measured as it is says what a user will see."""
     est = estimator_of(model)
-    seqs = [s for s in sequences if s.segments]
+    seqs = [s for s in sequences if s.segments or (s.meta or {}).get("fully_labelled")]
     if not seqs:
-        raise ValueError("no sequence has labelled segments to compare the detector's events with")
+        raise ValueError("no sequence has labelled segments to compare the detector's events with (nor is "
+                         "marked fully labelled)")
     est, canonical = recording_reader(est, {s.joint_set for s in seqs})
     fps = _fps(seqs)
     recordings = []
     for seq in seqs:
-        for track_id in sorted({g.track for g in seq.segments}):
+        every = (seq.meta or {}).get("fully_labelled")
+        for track_id in sorted({t.id for t in seq.tracks} if every else {g.track for g in seq.segments}):
             track = seq.track(track_id)
             kp = to_canonical(track.keypoints, seq.joint_set) if canonical else track.keypoints
             segs = [(_map_label(est, g.label), g.start - track.start, g.end - track.start)
                     for g in seq.segments if g.track == track_id]
             recordings.append((np.asarray(kp, np.float32), segs))
-    tally = _Tally(est, _targets_present(est, [l for _, segs in recordings for l, _, _ in segs]), fps)
+    tally = _Tally(est, _targets_present(est, [l for _, segs in recordings for l, _, _ in segs],
+                                         every=any((s.meta or {}).get("fully_labelled") for s in seqs)), fps)
     for i, (kp, segs) in enumerate(recordings):
         tally.add(kp, segs)
         _tick(progress, cancelled, i + 1, len(recordings))

@@ -6,7 +6,7 @@ import numpy as np
 from fastapi import APIRouter, HTTPException
 
 from gesturelets.app.deps import StorageDep
-from gesturelets.app.schemas import Labels, SegmentModel
+from gesturelets.app.schemas import FullyLabelled, Labels, SegmentModel
 from gesturelets.app.storage import ClipRecord
 from gesturelets.app.routers.clips import ensure_ready
 from gesturelets.app.routers.common import PROTECTED, errors
@@ -48,3 +48,17 @@ def put_labels(clip_id: str, body: Labels, storage: StorageDep) -> Labels:
     segs = sorted(check_segments(clip, body.segments), key=lambda s: (s["track"], s["start"]))
     storage.set_segments(clip_id, segs)
     return Labels(segments=segs)
+
+
+@router.get("/api/clips/{clip_id}/fully-labelled", response_model=FullyLabelled, responses=errors(404))
+def get_fully_labelled(clip_id: str, storage: StorageDep) -> FullyLabelled:
+    return FullyLabelled(fully_labelled=storage.get_clip(clip_id).fully_labelled)
+
+
+@router.put("/api/clips/{clip_id}/fully-labelled", response_model=FullyLabelled, responses=errors(401, 404, 409, 422),
+            summary="Mark the clip fully labelled (its unlabelled time counts as negative in training and "
+                    "evaluation) or not")
+def put_fully_labelled(clip_id: str, body: FullyLabelled, storage: StorageDep) -> FullyLabelled:
+    ensure_ready(storage.get_clip(clip_id))
+    storage.set_fully_labelled(clip_id, body.fully_labelled)
+    return FullyLabelled(fully_labelled=storage.get_clip(clip_id).fully_labelled)

@@ -16,7 +16,8 @@ router = APIRouter(prefix="/api/training", tags=["training"], **PROTECTED)
 
 
 def labelled_clips(storage: Storage, dataset: DatasetRecord, split: str) -> list[dict]:
-    """[{path, segments}] of the dataset's ready, labelled clips of one split (a worker's payload)."""
+    """[{path, segments, fully_labelled}] of the dataset's ready clips of one split that are labelled or
+    marked fully labelled (one without segments is all negative time) (a worker's payload)."""
     out, unready, unlabelled = [], [], []
     for entry in dataset.clips:
         if entry.split != split:
@@ -24,11 +25,11 @@ def labelled_clips(storage: Storage, dataset: DatasetRecord, split: str) -> list
         clip = storage.get_clip(entry.clip_id)
         if clip.state != "ready":
             unready.append(clip.id)
-        elif not clip.segments:
+        elif not clip.segments and not clip.fully_labelled:
             unlabelled.append(clip.id)
         else:
             out.append({"clip_id": clip.id, "path": str(storage.clip_dir(clip.id) / "skeletons.json"),
-                        "segments": clip.segments})
+                        "segments": clip.segments, "fully_labelled": clip.fully_labelled})
     if unready:
         raise HTTPException(409, f"dataset {dataset.id}: {split} clips not ready yet: {', '.join(unready[:10])}; "
                                  f"wait for their extraction jobs (or remove failed ones from the dataset)")
@@ -44,9 +45,11 @@ def start_training(body: TrainingIn, storage: StorageDep, jobs: JobsDep) -> Job:
     dataset = storage.get_dataset(body.dataset_id)
     clips = labelled_clips(storage, dataset, "train")
     labels = sorted({s["label"] for c in clips for s in c["segments"]})
-    if len(labels) < 2:
-        raise HTTPException(422, f"dataset {dataset.id}: training needs at least two labels in the train split, "
-                                 f"found {labels}")
+    # a fully labelled clip's unlabelled time is neutral material: one gesture and it make two classes
+    kinds = set(labels) | ({"neutral"} if any(c["fully_labelled"] for c in clips) else set())
+    if len(kinds) < 2:
+        raise HTTPException(422, f"dataset {dataset.id}: training needs at least two labels in the train split "
+                                 f"(or one and a clip marked fully labelled), found {labels}")
     params = body.model_dump(exclude={"dataset_id", "name"})
     model_id = new_id("m")
     job_id = storage.create_job("train", {"dataset_id": dataset.id, "name": body.name, "params": params,

@@ -207,6 +207,24 @@ export async function mount(root, params) {
   const startBtn = h("button", { class: "btn", title: "start at the current frame ([)" }, "[ start here");
   const endBtn = h("button", { class: "btn", title: "end at the current frame (])" }, "end here ]");
   const segTbody = h("tbody");
+  // fully labelled: the clip's time outside its segments holds no gesture, so training and
+  // evaluation take it as negative (other motion, idling, other people)
+  const fullBox = h("input", { type: "checkbox", checked: !!clip.fully_labelled, "aria-label": "fully labelled" });
+  const fullErr = errorSlot();
+  fullBox.addEventListener("change", async () => {
+    const want = fullBox.checked;
+    fullBox.disabled = true;
+    try {
+      const r = await put(`/api/clips/${encodeURIComponent(clip.id)}/fully-labelled`, { fully_labelled: want });
+      fullBox.checked = !!r.fully_labelled;
+      fullErr.clear();
+    } catch (e) {
+      fullBox.checked = !want;
+      fullErr.show(e);
+    } finally {
+      fullBox.disabled = false;
+    }
+  });
   const timeline = h("div", { class: "timeline", "data-testid": "timeline" });
 
   labelInput.addEventListener("keydown", (e) => {
@@ -232,6 +250,8 @@ export async function mount(root, params) {
           h("h2", {}, "Label"), labelButtons, h("div", { class: "row", style: { marginTop: "8px" } }, labelInput, vocabList),
           h("div", { style: { marginTop: "10px" } }, selInfo), h("div", { class: "row", style: { marginTop: "8px" } }, startBtn, endBtn, deleteBtn)),
         h("div", { class: "panel" }, h("h2", {}, "Segments"),
+          h("label", { class: "small", title: "Every gesture in this clip has its segment: the rest of its time counts as negative in training and evaluation" },
+            fullBox, " fully labelled (time without a segment is no gesture)"), fullErr,
           h("div", { class: "table-wrap", style: { maxHeight: "220px" } }, h("table", { class: "seg-list" },
             h("thead", {}, h("tr", {}, h("th", {}, "label"), h("th", {}, "track"), h("th", { class: "num" }, "start"), h("th", { class: "num" }, "end"))), segTbody))),
         h("div", { class: "panel keys" },
