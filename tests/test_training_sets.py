@@ -61,3 +61,22 @@ def test_only_the_train_split_is_loaded(shared_data):
     assert src.pku and {B.pku_split(q.meta["recording"]) for q in src.pku} == {"train"}
     assert {q.subject for q in src.msr_screen} == set(B.MSR_SUBJECTS["train"])
     assert {q.subject for q in src.msr_real3d} == set(B.MSR_SUBJECTS["train"])
+
+
+def test_build_research_model_without_the_data_says_what_is_missing(tmp_path, capsys):
+    from gesturelets.app import cli
+    rc = cli.main(["build-default-model", "--recipe", "research", "--data", str(tmp_path), "--out",
+                   str(tmp_path / "m")])
+    assert rc != 0
+    assert "pku_mmd/pku_mmd_train.tar.xz" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists()
+
+
+def test_the_synthetic_comparison_model_names_its_terms(tmp_path):
+    from gesturelets.recognition.default_model import RESEARCH_MODEL_PARAMS, build_research_model
+    from gesturelets.recognition.model_io import load_model
+    model, out = build_research_model(tmp_path / "m", recipe=ResearchRecipe(synthetic_per_class=4),
+                                      synthetic_only=True)
+    back = load_model(out)
+    assert back.training["terms"].startswith("synthetic only") and list(back.training["parts"]) == ["synthetic"]
+    assert back.estimator.fps == RESEARCH_MODEL_PARAMS["fps"] and back.estimator.scale == "height"

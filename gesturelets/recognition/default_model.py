@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["DEFAULT_MODEL_PARAMS", "DEFAULT_MODEL_SEED", "DEFAULT_MODEL_PER_CLASS", "DEFAULT_MODEL_NEUTRAL_RATIO",
+__all__ = ["DEFAULT_MODEL_PARAMS", "RESEARCH_MODEL_PARAMS", "build_research_model", "DEFAULT_MODEL_SEED", "DEFAULT_MODEL_PER_CLASS", "DEFAULT_MODEL_NEUTRAL_RATIO",
            "DEFAULT_MODEL_CANDIDATES", "DEFAULT_MODEL_MAX_FALSE_ALARMS", "selection_score", "build_default_model"]
 
 # the estimator's defaults but K 1500 and posture_weight 0.3 (fewer false alarms on synthetic streams;
@@ -16,6 +16,10 @@ DEFAULT_MODEL_PARAMS = dict(variant="neutral", alpha=3.0, beta=1.5, gamma=1.0, c
                             weight_factor=3.0, normalisation="rms", use_angles=False, random_state=0,
                             posture_weight=0.3)
 DEFAULT_MODEL_SEED = 0
+# the research model (real recordings, ``training_sets.research_training_set``): K 500 and the
+# height scale (MSR's Kinect v1 torso is 3.8 body heights against 2.6-2.8 for MoveNet, PKU-MMD and
+# synthetic people: a torso scale makes the sensors look apart), its own rate 15 fps
+RESEARCH_MODEL_PARAMS = {**DEFAULT_MODEL_PARAMS, "codebook_size": 500, "scale": "height", "fps": 15.0}
 DEFAULT_MODEL_PER_CLASS = 150
 # neutral standing clips per clips of each other label: more cut false bows but cost bowing tpr
 DEFAULT_MODEL_NEUTRAL_RATIO = 1
@@ -100,5 +104,54 @@ def build_default_model(out=None, seed: int = DEFAULT_MODEL_SEED, per_class: int
                                          "latency_s": cont["latency_s"],
                                          "false_alarms_per_min": cont["false_alarms_per_min"],
                                          "per_class": cont["per_class"], "intervals": cont["intervals"]}})
+    save_model(model, out)
+    return model, out
+
+
+def research_model_dir() -> Path:
+    """Where the research model is stored in the package: ``recognition/research_model/``."""
+    return Path(__file__).resolve().parent / "research_model"
+
+
+def build_research_model(out=None, data_dir="../shared/data", recipe=None, progress=None, synthetic_only=False):
+    """Train the research default model on the research recipe's training set
+    (:func:`~.training_sets.research_training_set`: synthetic clips, PKU-MMD and MSR Action3D train
+    splits through virtual cameras and the MoveNet corruption; deterministic) with
+    :data:`RESEARCH_MODEL_PARAMS`, and store it (default ``recognition/research_model/``). Its
+    ``model.json`` names the data and their terms (research use only). ``synthetic_only``: the same
+    parameters on the recipe's synthetic clips alone (the licence-clean comparison). Raises
+    ``FileNotFoundError`` without the data."""
+    import time
+    from collections import Counter
+
+    from gesturelets.recognition.estimator import BagOfGesturelets
+    from gesturelets.recognition.model_io import GestureModel, save_model
+    from gesturelets.recognition.training_sets import RESEARCH_TERMS, ResearchRecipe, research_training_set
+
+    recipe = recipe or ResearchRecipe()
+    if abs(float(recipe.fps) - float(RESEARCH_MODEL_PARAMS["fps"])) > 1e-9:
+        raise ValueError(f"the recipe's rate ({recipe.fps:g} fps) must be the model's "
+                         f"({RESEARCH_MODEL_PARAMS['fps']:g} fps)")
+    say = (lambda msg: progress(0.0, 1.0, msg)) if progress else None
+    if synthetic_only:
+        from dataclasses import replace
+        recipe = replace(recipe, pku_negatives=False, pku_views=0, msr_plain=False, msr_views=0)
+        from gesturelets.recognition.training_sets import ResearchSources
+        ts = research_training_set(recipe=recipe, sources=ResearchSources([], [], []), progress=say)
+    else:
+        ts = research_training_set(data_dir, recipe, progress=say)
+    t0 = time.time()
+    cb = (lambda f, msg="": progress(float(f), 1.0)) if progress else None
+    est = BagOfGesturelets(**{**RESEARCH_MODEL_PARAMS, "joint_set": "canonical"}).fit(ts.X, ts.y, progress=cb)
+    name = "synthetic (height scale, 15 fps)" if synthetic_only else "research (real recordings, research use only)"
+    training = {"examples": len(ts.X), "frames": int(sum(len(x) for x in ts.X)),
+                "per_label": dict(sorted(Counter(ts.y).items())), "parts": ts.parts, "joint_set": "canonical",
+                "space": "image", "fps": [float(recipe.fps)], "recipe": ts.recipe,
+                "sources": [s["name"] for s in ts.sources], "data": ts.sources,
+                "terms": "synthetic only (licence-clean)" if synthetic_only else RESEARCH_TERMS,
+                "fit_seconds": round(time.time() - t0, 2),
+                **{k: v for k, v in est.training_summary_.items() if k not in ("examples", "frames", "per_label")}}
+    model = GestureModel(est, name=name, training=training)
+    out = Path(out) if out else research_model_dir()
     save_model(model, out)
     return model, out

@@ -373,8 +373,17 @@ def _bench(args) -> int:
 # --- build-default-model ---------------------------------------------------------------------
 
 def _build_default(args) -> int:
-    from gesturelets.recognition.default_model import build_default_model
+    from gesturelets.recognition.default_model import build_default_model, build_research_model
 
+    if args.recipe != "synthetic":
+        try:
+            model, out = build_research_model(args.out, args.data, progress=_progress("build"),
+                                              synthetic_only=args.recipe == "research-synthetic")
+        except (FileNotFoundError, ValueError) as e:
+            raise UserError(str(e)) from None
+        print(json.dumps({"model": str(out), "labels": model.labels, "training": {
+            k: model.training[k] for k in ("examples", "parts", "terms", "fit_seconds")}}))
+        return 0
     try:
         model, out = build_default_model(args.out, args.seed, args.per_class, args.repeats, _progress("build"),
                                          args.candidates, args.neutral_ratio)
@@ -465,4 +474,10 @@ def register(sub) -> None:
                    help="models trained (one per seed); the best on validation streams ships")
     p.add_argument("--neutral-ratio", type=int, default=DEFAULT_MODEL_NEUTRAL_RATIO, dest="neutral_ratio",
                    help="neutral standing clips per clips of each other label in the training set")
+    p.add_argument("--recipe", choices=["synthetic", "research", "research-synthetic"], default="synthetic",
+                   help="synthetic: the licence-clean shipped model (default); research: real recordings of "
+                        "../shared/data (research use only; recognition/training_sets.py) into "
+                        "recognition/research_model/; research-synthetic: the research model's parameters "
+                        "on its synthetic clips alone")
+    p.add_argument("--data", default="../shared/data", help="the real recordings' folder (--recipe research)")
     p.set_defaults(func=_build_default)
