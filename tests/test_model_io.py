@@ -1,6 +1,7 @@
 """Model folders and archives: round trip, validation of corrupt/foreign input, default model."""
 import io
 import json
+from pathlib import Path
 import zipfile
 
 import numpy as np
@@ -170,16 +171,62 @@ def test_corrupt_and_foreign_folders(saved, tmp_path):
         load_model(saved)
 
 
-def test_default_model_ships():
-    d = default_model_dir()
-    assert d.name == "default_model"
-    if not (d / "model.json").exists():
-        pytest.skip("default model not built yet (gesturelets build-default-model)")
-    m = load_default_model()
-    assert isinstance(m, GestureModel)
+def test_shipped_models_by_name():
+    """Both shipped models under recognition/, by name; the default is the research model once it is
+    built, the synthetic one until then; each says what it learnt from and under which terms."""
+    from gesturelets.recognition.model_io import (SHIPPED_MODELS, default_model_name, load_shipped_model,
+                                                  open_model, shipped_model_dir, shipped_models)
+
+    assert SHIPPED_MODELS == ("research", "synthetic")
+    assert [shipped_model_dir(n).name for n in SHIPPED_MODELS] == ["research_model", "synthetic_model"]
+    assert all(shipped_model_dir(n).parent == Path(default_model_dir()).parent for n in SHIPPED_MODELS)
+    with pytest.raises(ValueError, match="no shipped gesture model named 'nope'"):
+        shipped_model_dir("nope")
+    present = shipped_models()
+    assert "synthetic" in present
+    assert default_model_name() == ("research" if "research" in present else "synthetic")
+    assert default_model_dir() == shipped_model_dir(default_model_name())
+    m = load_shipped_model("synthetic")
     assert set(m.labels) == {"bowing", "clapping", "drinking", "jumping", "waving", "neutral"}
-    assert "synthetic" in json.dumps(m.training)
-    assert sum(p.stat().st_size for p in d.iterdir()) < 5_000_000
+    assert m.training["terms"].startswith("synthetic only") and m.training["data"][0]["name"].startswith("gesturelets")
+    assert m.live_defaults == {"refractory_s": 0.0, "min_probability": 0.0, "min_probabilities": {}}
+    assert sum(p.stat().st_size for p in shipped_model_dir("synthetic").iterdir()) < 5_000_000
+    assert open_model("synthetic").training == m.training and open_model().name == load_default_model().name
+    if "research" in present:
+        r = load_shipped_model("research")
+        assert "research use" in r.training["terms"] and r.training["data"]
+    else:
+        with pytest.raises(ModelFormatError, match="not built in this installation.*--recipe research"):
+            load_shipped_model("research")
+    with pytest.raises(ModelFormatError, match="no shipped gesture model named"):
+        load_shipped_model("nope")
+
+
+def test_live_defaults_saved_checked_and_used(tmp_path):
+    from gesturelets.recognition.live import LiveDetector
+    from gesturelets.recognition.model_io import live_defaults_of
+
+    clips = generate_clips(3, seed=5, labels=["waving", "clapping", "neutral"])
+    m = train_model(clips, {"codebook_size": 12})
+    assert live_defaults_of(m) == {"refractory_s": 0.0, "min_probability": 0.0, "min_probabilities": {}}
+    m.live_defaults = {"refractory_s": 2.5, "min_probability": 0.4, "min_probabilities": {"waving": 0.7}}
+    save_model(m, tmp_path / "m")
+    doc = json.loads((tmp_path / "m" / "model.json").read_text())
+    assert doc["live_defaults"] == {"refractory_s": 2.5, "min_probability": 0.4, "min_probabilities": {"waving": 0.7}}
+    back = load_model(tmp_path / "m")
+    assert back.live_defaults == doc["live_defaults"]
+    live = LiveDetector()
+    live.set_model(back)
+    assert live.detector.min_probability == 0.4          # the model's own
+    live.set_model(back, min_probability=0.1)
+    assert live.detector.min_probability == 0.1          # the stream's wins
+    for bad, msg in [({"refractory_s": -1}, "refractory_s"), ({"min_probability": 2}, "min_probability"),
+                     ({"min_probabilities": {"kicking": 0.5}}, "kicking"), ({"wait": 1}, "unknown key"),
+                     ([], "expected an object")]:
+        doc["live_defaults"] = bad
+        (tmp_path / "m" / "model.json").write_text(json.dumps(doc))
+        with pytest.raises(ModelFormatError, match=msg):
+            load_model(tmp_path / "m")
 
 
 def test_train_model_errors_progress_and_cancel():

@@ -131,10 +131,16 @@ def test_first_run_installs_and_activates_the_default_model_once(server_factory,
     model = train_model(generate_clips(3, seed=3, labels=["waving", "clapping", "neutral"]), {"codebook_size": 8}, name="shipped")
     folder = save_model(model, tmp_path / "shipped-model")
     data = tmp_path / "first-run"
+    from gesturelets.recognition.model_io import shipped_models
+
     srv = server_factory(data_dir=data, GESTURE_GESTURE_MODEL=str(folder))
     with srv.client() as http:
-        models = http.get("/api/models").json()
-        assert len(models) == 1 and models[0]["active"] and models[0]["origin"] == "default"
+        every = http.get("/api/models").json()
+        # the shipped models (by name), and the folder, which is active
+        assert sorted(m["name"] for m in every) == sorted(shipped_models() + ["shipped-model"])
+        models = [m for m in every if m["name"] == "shipped-model"]
+        assert all(m["origin"] == "default" for m in every) and [m["active"] for m in every].count(True) == 1
+        assert models[0]["active"]
         assert sorted(models[0]["labels"]) == ["clapping", "neutral", "waving"] and models[0]["joint_set"] == "coco17"
         assert http.get("/healthz").json()["active_model_id"] == models[0]["id"]
     srv.stop()
@@ -143,8 +149,29 @@ def test_first_run_installs_and_activates_the_default_model_once(server_factory,
         assert http.get("/api/info").json()["auth_required"] is False
         assert http.post(f"/api/models/{models[0]['id']}/activate").status_code == 200
         again = http.get("/api/models").json()
-        assert [m["id"] for m in again] == [models[0]["id"]] and again[0]["active"]
-        assert http.get("/api/info").json()["active_model_name"] == again[0]["name"]
+        assert sorted(m["id"] for m in again) == sorted(m["id"] for m in every)   # nothing installed twice
+        assert [m["id"] for m in again if m["active"]] == [models[0]["id"]]
+        assert http.get("/api/info").json()["active_model_name"] == "shipped-model"
+    srv.stop()
+    # a shipped model named: activated at start, whatever was active
+    srv = server_factory(data_dir=data, GESTURE_GESTURE_MODEL="synthetic")
+    with srv.client() as http:
+        active = [m for m in http.get("/api/models").json() if m["active"]]
+        assert [m["name"] for m in active] == ["synthetic"]
+        assert http.get("/api/models/" + active[0]["id"]).json()["summary"]["terms"].startswith("synthetic only")
+
+
+def test_no_gesture_model_named_keeps_the_default_shipped_model_active(server_factory, tmp_path):
+    from gesturelets.recognition.model_io import default_model_name
+
+    srv = server_factory(data_dir=tmp_path / "plain")
+    with srv.client() as http:
+        models = http.get("/api/models").json()
+        assert [m["name"] for m in models if m["active"]] == [default_model_name()]
+        # either shipped model activates from the list
+        for m in models:
+            assert http.post(f"/api/models/{m['id']}/activate").status_code == 200
+            assert http.get("/api/info").json()["active_model_name"] == m["name"]
 
 
 def test_extraction_runs_beside_a_training_job_and_training_cancels(live_server):

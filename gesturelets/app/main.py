@@ -74,34 +74,66 @@ def _version() -> str:
         return "0"
 
 
-def install_default_model(storage: Storage, settings: Settings) -> str | None:
-    """First run: copy the shipped default gesture model (or GESTURE_GESTURE_MODEL) into models/."""
-    try:
-        from gesturelets.recognition.model_io import default_model_dir, load_model
-    except ImportError as e:
-        log.warning("no gesture model installed: recognition.model_io is unavailable (%s)", e)
-        return None
-    src = Path(settings.gesture_model).expanduser() if settings.gesture_model else Path(default_model_dir())
-    if not src.is_dir():
-        log.warning("no gesture model installed: %s is not a folder", src)
-        return None
+def _install_model(storage: Storage, src: Path, name: str) -> str | None:
+    """Copy the model folder ``src`` into models/ as a model of origin "default"; its id, or None
+    (logged) when it cannot be read."""
+    from gesturelets.app.worker import model_info
+    from gesturelets.recognition.model_io import load_model
+
     model_id = new_id("m")
     work = storage.new_tmp_dir("default-model-")
     try:
         shutil.copytree(src, work / "model")
         model = load_model(work / "model")
-        from gesturelets.app.worker import model_info
         info = model_info(model)
         os.replace(work / "model", storage.model_dir(model_id))
-        storage.insert_model(model_id, "default" if not settings.gesture_model else src.name, "default", info)
+        storage.insert_model(model_id, name, "default", info)
     except Exception as e:
-        log.error("could not install the default gesture model from %s: %s", src, e)
+        log.error("could not install the gesture model from %s: %s", src, e)
         shutil.rmtree(storage.model_dir(model_id), ignore_errors=True)
         return None
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    storage.set_active_model(model_id)
     return model_id
+
+
+def install_default_model(storage: Storage, settings: Settings) -> str | None:
+    """Every shipped gesture model not installed yet goes into models/ under its name (a new
+    installation's shipped model appears on the next start); on first run, GESTURE_GESTURE_MODEL as a
+    folder too. Activated: the shipped model GESTURE_GESTURE_MODEL names, at every start; else, on
+    first run, that folder or the default shipped model. Returns the id activated now, if any."""
+    try:
+        from gesturelets.recognition.model_io import SHIPPED_MODELS, default_model_name, shipped_model_dir, \
+            shipped_models
+    except ImportError as e:
+        log.warning("no gesture model installed: recognition.model_io is unavailable (%s)", e)
+        return None
+    first_run = not storage.list_models()
+    wanted = str(settings.gesture_model) if settings.gesture_model else None
+    installed = {m.name: m.id for m in storage.list_models() if m.origin == "default"}
+    for name in reversed(shipped_models()):  # the default last: newest in the list, shown first
+        if name not in installed:
+            model_id = _install_model(storage, shipped_model_dir(name), name)
+            if model_id:
+                installed[name] = model_id
+    activate = None
+    if wanted in SHIPPED_MODELS:
+        activate = installed.get(wanted)
+        if activate is None:
+            log.error("GESTURE_GESTURE_MODEL=%s: that shipped model is not built in this installation (shipped "
+                      "here: %s)", wanted, ", ".join(shipped_models()) or "none")
+    elif first_run and wanted:
+        src = Path(wanted).expanduser()
+        if not src.is_dir():
+            log.warning("GESTURE_GESTURE_MODEL=%s is neither a shipped model's name (%s) nor a folder", wanted,
+                        ", ".join(SHIPPED_MODELS))
+        else:
+            activate = _install_model(storage, src, src.name)
+    elif first_run and installed:
+        activate = installed.get(default_model_name())
+    if activate is not None:
+        storage.set_active_model(activate)
+    return activate
 
 
 def load_active_model(storage: Storage, holder: ActiveModel) -> None:
@@ -145,8 +177,7 @@ async def lifespan(app: FastAPI):
     hub = JobHub()
     jobs = JobManager(storage, hub, max_jobs=settings.max_jobs, cancel_grace_s=settings.job_cancel_grace_s)
     app.state.storage, app.state.job_hub, app.state.jobs = storage, hub, jobs
-    if not storage.list_models():
-        install_default_model(storage, settings)
+    install_default_model(storage, settings)
     load_active_model(storage, app.state.active_model)
     warm_up_detector(app.state.active_model)
     app.state.streaming_enabled = True

@@ -58,8 +58,10 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(default=512 * 1024 * 1024, gt=0, description="largest accepted upload")
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
     pose_model: str = Field(default="movenet", description="pose model for clip extraction and live streams")
-    gesture_model: Path | None = Field(
-        default=None, description="model folder installed and activated on first run (default: the shipped one)")
+    gesture_model: str | None = Field(
+        default=None, description="the gesture model to activate: a shipped model's name (research, synthetic; "
+                                  "activated at every start) or a model folder (installed and activated on "
+                                  "first run); default: the default shipped model on first run")
     import_roots: Annotated[list[Path], NoDecode] = Field(
         default_factory=list,
         description="server folders that POST /api/datasets/import may read (plus DATA_DIR/import)")

@@ -125,15 +125,19 @@ class LiveDetector:
         self._carried: list[Detection] = []
 
     def set_model(self, model: GestureModel | BagOfGesturelets | None, labels: list[str] | None = None,
-                  min_probability: float = 0.0) -> None:
+                  min_probability: float | None = None) -> None:
         """Detect with ``model`` from the next update on (None, or ``labels`` empty: detect nothing);
-        ``labels`` restricts the gestures reported (ValueError for one the model does not know)."""
+        ``labels`` restricts the gestures reported (ValueError for one the model does not know);
+        ``min_probability`` None: the model's own (``model.json`` ``live_defaults``)."""
         if self.detector is not None:
             self._carried += self.detector.flush()
         self.detector = None
         if model is None or (labels is not None and not labels):
             return
         est = estimator_of(model)
+        if min_probability is None:
+            from gesturelets.recognition.model_io import live_defaults_of
+            min_probability = live_defaults_of(model)["min_probability"]
         self.detector = OnlineDetector(est, labels=labels, min_probability=min_probability, source_fps=self.fps)
         self._target = model_joint_set(est)
         self._mappings.clear()

@@ -31,7 +31,9 @@ from gesturelets.recognition.estimator import BagOfGesturelets
 from gesturelets.skeletons.joints import UnknownJointSetError
 
 __all__ = ["FORMAT", "GestureModel", "ModelFormatError", "save_model", "load_model", "export_model_archive",
-           "import_model_archive", "default_model_dir", "load_default_model", "MAX_ARCHIVE_BYTES"]
+           "import_model_archive", "default_model_dir", "load_default_model", "MAX_ARCHIVE_BYTES",
+           "SHIPPED_MODELS", "DEFAULT_MODEL_NAME", "shipped_model_dir", "shipped_models", "default_model_name",
+           "load_shipped_model", "open_model", "DEFAULT_LIVE_DEFAULTS", "check_live_defaults", "live_defaults_of"]
 
 FORMAT = "gesturelets-model/1"
 MODEL_JSON = "model.json"
@@ -58,6 +60,10 @@ class GestureModel:
     training: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
     created_at: float = field(default_factory=time.time)
+    #: how the live detector runs this model unless a stream or source says otherwise (values measured
+    #: when it was built): ``refractory_s`` per person and gesture, ``min_probability`` and per-gesture
+    #: ``min_probabilities``; :func:`check_live_defaults` says what is allowed
+    live_defaults: dict = field(default_factory=dict)
 
     @property
     def labels(self) -> list[str]:
@@ -78,7 +84,50 @@ class GestureModel:
     def describe(self) -> dict:
         return {"format": FORMAT, "name": self.name, "created_at": self.created_at, "labels": self.labels,
                 "joint_set": self.joint_set, "params": self.params, "training": self.training,
-                "metrics": self.metrics}
+                "metrics": self.metrics, "live_defaults": live_defaults_of(self)}
+
+
+#: live defaults of a model that names none: every event sent (no refractory time, no minimum)
+DEFAULT_LIVE_DEFAULTS = {"refractory_s": 0.0, "min_probability": 0.0, "min_probabilities": {}}
+
+
+def check_live_defaults(doc, labels) -> dict:
+    """``live_defaults`` of a model, checked (ValueError naming the field): ``refractory_s`` 0-60 s,
+    ``min_probability`` 0-1, ``min_probabilities`` {gesture of ``labels``: 0-1}; absent keys take
+    :data:`DEFAULT_LIVE_DEFAULTS`. Returns the complete, normalised dict."""
+    if doc is None:
+        doc = {}
+    if not isinstance(doc, dict):
+        raise ValueError(f"live_defaults: expected an object, got {type(doc).__name__}")
+    unknown = set(doc) - set(DEFAULT_LIVE_DEFAULTS)
+    if unknown:
+        raise ValueError(f"live_defaults: unknown key(s) {', '.join(sorted(unknown))}; known: "
+                         f"{', '.join(DEFAULT_LIVE_DEFAULTS)}")
+
+    def number(v, where, hi):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= float(v) <= hi):
+            raise ValueError(f"live_defaults.{where}: expected a number within 0..{hi:g}, got {v!r}")
+        return float(v)
+
+    per = doc.get("min_probabilities", {})
+    if not isinstance(per, dict):
+        raise ValueError("live_defaults.min_probabilities: expected an object {gesture: probability}")
+    bad = [k for k in per if k not in set(labels)]
+    if bad:
+        raise ValueError(f"live_defaults.min_probabilities: {', '.join(map(repr, bad))} not among the model's "
+                         f"labels ({', '.join(labels)})")
+    return {"refractory_s": number(doc.get("refractory_s", 0.0), "refractory_s", 60.0),
+            "min_probability": number(doc.get("min_probability", 0.0), "min_probability", 1.0),
+            "min_probabilities": {str(k): number(v, f"min_probabilities.{k}", 1.0) for k, v in per.items()}}
+
+
+def live_defaults_of(model) -> dict:
+    """The model's live defaults, complete (:func:`check_live_defaults`); a bare estimator's are
+    :data:`DEFAULT_LIVE_DEFAULTS`."""
+    doc = getattr(model, "live_defaults", None)
+    if not isinstance(model, GestureModel):
+        return {**DEFAULT_LIVE_DEFAULTS, "min_probabilities": {}}
+    return check_live_defaults(doc, model.labels)
 
 
 def _json_params(est: BagOfGesturelets) -> dict:
@@ -258,8 +307,13 @@ def load_model(directory: str | os.PathLike) -> GestureModel:
     est.hist_scale_ = hist_scale
     est.training_summary_ = state.get("summary", {})
     est._prepare()
+    try:
+        live = check_live_defaults(doc.get("live_defaults"), classes)
+    except ValueError as e:
+        _fail(mj, str(e))
     return GestureModel(estimator=est, name=str(doc.get("name", d.name)), training=doc.get("training") or {},
-                        metrics=doc.get("metrics") or {}, created_at=float(doc.get("created_at") or 0.0))
+                        metrics=doc.get("metrics") or {}, created_at=float(doc.get("created_at") or 0.0),
+                        live_defaults=live)
 
 
 def _check_declared_arrays(npz: Path, est: BagOfGesturelets, doc: dict) -> None:
@@ -346,14 +400,69 @@ def import_model_archive(data: bytes, dest_dir: str | os.PathLike) -> GestureMod
     return load_model(dest)
 
 
+#: the models shipped in the package (``recognition/NAME_model/``), by name: "research", the default,
+#: learnt from real recordings under research-use terms (``default_model.build_research_model``);
+#: "synthetic", from synthetic data only (no third-party data: for users who need a licence-clean
+#: model; ``default_model.build_default_model``)
+SHIPPED_MODELS = ("research", "synthetic")
+#: the shipped model used when none is named, if it is there (else the next one that is)
+DEFAULT_MODEL_NAME = "research"
+
+
+def shipped_model_dir(name: str) -> Path:
+    """The folder of the shipped model ``name`` (whether it exists or not); ValueError for a name
+    that is not one of :data:`SHIPPED_MODELS`."""
+    if name not in SHIPPED_MODELS:
+        raise ValueError(f"no shipped gesture model named {name!r}; shipped: {', '.join(SHIPPED_MODELS)}")
+    return Path(__file__).resolve().parent / f"{name}_model"
+
+
+def shipped_models() -> list[str]:
+    """The names of the shipped models present in this installation, the default first."""
+    order = [DEFAULT_MODEL_NAME] + [n for n in SHIPPED_MODELS if n != DEFAULT_MODEL_NAME]
+    return [n for n in order if (shipped_model_dir(n) / MODEL_JSON).is_file()]
+
+
+def default_model_name() -> str:
+    """:data:`DEFAULT_MODEL_NAME` when it is built, else the first shipped model present."""
+    present = shipped_models()
+    if not present:
+        raise ModelFormatError(f"{shipped_model_dir(DEFAULT_MODEL_NAME).parent}: no shipped gesture model is there "
+                               f"({', '.join(n + '_model/' for n in SHIPPED_MODELS)}); "
+                               "rebuild one with `gesturelets build-default-model`")
+    return present[0]
+
+
 def default_model_dir() -> Path:
-    """The shipped default model (trained on synthetic data only): ``recognition/default_model/``."""
-    return Path(__file__).resolve().parent / "default_model"
+    """The folder of the default shipped model (:func:`default_model_name`)."""
+    return shipped_model_dir(default_model_name())
+
+
+def load_shipped_model(name: str | None = None) -> GestureModel:
+    """The shipped model ``name`` (default: :func:`default_model_name`); :class:`ModelFormatError`
+    when it is not built in this installation."""
+    name = default_model_name() if name is None else name
+    try:
+        d = shipped_model_dir(name)
+    except ValueError as e:
+        raise ModelFormatError(str(e)) from None
+    if not (d / MODEL_JSON).is_file():
+        raise ModelFormatError(f"the shipped gesture model {name!r} is not built in this installation ({d} is "
+                               f"missing); build it with `gesturelets build-default-model --recipe {name}`, or "
+                               f"use one of: {', '.join(shipped_models()) or 'none'}")
+    return load_model(d)
 
 
 def load_default_model() -> GestureModel:
-    d = default_model_dir()
-    if not (d / MODEL_JSON).is_file():
-        raise ModelFormatError(f"{d}: the default gesture model is missing; rebuild it with "
-                               "`gesturelets build-default-model`")
-    return load_model(d)
+    return load_shipped_model()
+
+
+def open_model(spec: str | os.PathLike | None = None) -> GestureModel:
+    """A model by what a user types: nothing (the default shipped model), a shipped model's name
+    (:data:`SHIPPED_MODELS`; a folder of that name in the working directory wins), or a model
+    folder."""
+    if spec is None or str(spec) == "":
+        return load_shipped_model()
+    if str(spec) in SHIPPED_MODELS and not Path(spec).is_dir():
+        return load_shipped_model(str(spec))
+    return load_model(spec)

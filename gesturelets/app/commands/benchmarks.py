@@ -66,7 +66,7 @@ def video_skeletons(video: Path, key: str, cache: Path, pose_model: str = "moven
 def _bench_gestures(args) -> int:
     from gesturelets.recognition import benchmark as B
     from gesturelets.recognition.datasets import load_msr_action3d, load_ntu_skeleton, load_pku_mmd
-    from gesturelets.recognition.model_io import ModelFormatError, load_default_model, load_model
+    from gesturelets.app.commands.gestures import open_model_or_fail
 
     data = Path(args.data) if args.data else _default_data()
     if not data.is_dir():
@@ -75,10 +75,7 @@ def _bench_gestures(args) -> int:
     unknown = set(parts) - set(PARTS)
     if unknown:
         raise UserError(f"--parts: unknown {', '.join(sorted(unknown))}; known: {', '.join(PARTS)}")
-    try:
-        model = load_model(args.model) if args.model else load_default_model()
-    except ModelFormatError as e:
-        raise UserError(str(e)) from None
+    model = open_model_or_fail(args.model)
     cache = Path(args.cache)
 
     def need(rel: str) -> Path:
@@ -149,7 +146,9 @@ def register(sub) -> None:
                     "videos through MoveNet) with fixed held-out splits, at several frame rates and image sizes. "
                     "The splits and the event rule are documented in gesturelets.recognition.benchmark. "
                     "The last line is one JSON object.")
-    p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    p.add_argument("--model", default=None, metavar="NAME|FOLDER",
+                   help="a shipped model's name (research, synthetic) or a model folder (default: the default "
+                        "shipped model)")
     p.add_argument("--data", default=None, help="the real recordings' folder (default: $GESTURE_SHARED_DIR/data "
                                                 "or ../shared/data)")
     p.add_argument("--cache", default=".cache/bench-gestures",

@@ -78,13 +78,16 @@ def _model_params(args) -> dict:
     return params
 
 
-def _open_model(path):
-    from gesturelets.recognition.model_io import ModelFormatError, load_default_model, load_model
+def open_model_or_fail(spec):
+    """``open_model``: a shipped model's name, a model folder, or nothing (the default shipped model);
+    what is wrong with it as a UserError."""
+    from gesturelets.recognition.model_io import ModelFormatError, open_model
 
     try:
-        return load_model(path) if path else load_default_model()
+        return open_model(spec)
     except ModelFormatError as e:
         raise UserError(str(e)) from None
+
 
 
 def _add_model_options(p, defaults: bool = False):
@@ -138,11 +141,14 @@ def _train(args) -> int:
     from gesturelets.recognition.model_io import save_model
     from gesturelets.recognition.training import train_model
 
+    t0 = time.time()
     seqs = _load(args.data, args.subjects)
+    negatives = _load(args.negatives) if args.negatives else []
+    print(f"train: read {len(seqs)} recordings{f' and {len(negatives)} negative ones' if negatives else ''} "
+          f"in {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     from gesturelets.recognition.estimator import PAPER_PARAMS
 
     params = {**(PAPER_PARAMS if args.paper_defaults else {}), **_model_params(args)}
-    negatives = _load(args.negatives) if args.negatives else []
     try:
         model = train_model(seqs, params, progress=_progress("train"), name=args.name or Path(args.out).name,
                             negatives=negatives, max_false_per_minute=args.max_false_per_minute,
@@ -161,7 +167,7 @@ def _detect(args) -> int:
     from gesturelets.recognition.live import detect_sequence
     from gesturelets.skeletons.sequence_file import read_skeleton_file
 
-    model = _open_model(args.model)
+    model = open_model_or_fail(args.model)
     seq = read_skeleton_file(args.file)
     labels = [l.strip() for l in args.labels.split(",")] if args.labels else None
     try:
@@ -185,7 +191,7 @@ def _evaluate(args) -> int:
     from gesturelets.recognition.evaluation import (evaluate_continuous, evaluate_recognition, evaluate_streams,
                                                     format_annex_table, plot_pies)
 
-    model = _open_model(args.model)
+    model = open_model_or_fail(args.model)
     seqs = _load(args.data, args.subjects)
     try:
         if args.protocol == "recognition":
@@ -443,7 +449,9 @@ def register(sub) -> None:
 
     p = sub.add_parser("detect", help="run the online gesture detector over a skeleton-sequence file")
     p.add_argument("file", metavar="FILE")
-    p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    p.add_argument("--model", default=None, metavar="NAME|FOLDER",
+                   help="a shipped model's name (research, synthetic) or a model folder (default: the default "
+                        "shipped model)")
     p.add_argument("--out", default=None, help="also write {\"events\": [...]} to this file")
     p.add_argument("--labels", default=None, help="report only these labels a,b,...")
     p.add_argument("--min-probability", type=float, default=0.0, dest="min_probability")
@@ -452,7 +460,9 @@ def register(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate a gesture model (trimmed recognition, the paper's streams "
                                         "protocol, or labelled recordings as they are)")
     p.add_argument("data", nargs="+", metavar="DATA")
-    p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    p.add_argument("--model", default=None, metavar="NAME|FOLDER",
+                   help="a shipped model's name (research, synthetic) or a model folder (default: the default "
+                        "shipped model)")
     p.add_argument("--protocol", choices=["recognition", "streams", "continuous"], default="recognition",
                    help="recognition: each segment classified alone; streams: the paper's protocol (test "
                         "segments joined at random, --repeats times); continuous: each labelled track run "
@@ -492,7 +502,8 @@ def register(sub) -> None:
     p.set_defaults(func=_bench)
 
     p = sub.add_parser("build-default-model", help="rebuild the shipped default model from synthetic data only")
-    p.add_argument("--out", default=None, help="default: recognition/default_model/")
+    p.add_argument("--out", default=None, help="default: the recipe's shipped folder (recognition/synthetic_model/, "
+                                               "recognition/research_model/)")
     p.add_argument("--seed", type=int, default=DEFAULT_MODEL_SEED)
     p.add_argument("--per-class", type=int, default=DEFAULT_MODEL_PER_CLASS, dest="per_class")
     p.add_argument("--repeats", type=int, default=5, help="streams repeats for the stored held-out metrics")

@@ -23,6 +23,8 @@ def _serve(args: argparse.Namespace) -> int:
         overrides["port"] = args.port
     if args.data_dir is not None:
         overrides["data_dir"] = args.data_dir
+    if args.gesture_model is not None:
+        overrides["gesture_model"] = args.gesture_model
     settings = Settings(**overrides)
     settings.check_binding()  # raises UserError: a non-loopback host needs GESTURE_API_TOKEN
     DataDirLock(settings.data_dir).acquire().release()  # one line now, not a traceback from the lifespan
@@ -57,6 +59,10 @@ def register(sub) -> None:
     p.add_argument("--host", default=None, help="bind address (default GESTURE_HOST or 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="port (default GESTURE_PORT or 8000)")
     p.add_argument("--data-dir", default=None, help="data folder (default GESTURE_DATA_DIR)")
+    p.add_argument("--gesture-model", default=None, dest="gesture_model", metavar="NAME|FOLDER",
+                   help="the gesture model to activate: a shipped model's name (research, synthetic), or a model "
+                        "folder installed on first run (default GESTURE_GESTURE_MODEL, else the default shipped "
+                        "model)")
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     p.set_defaults(func=_serve)
 
