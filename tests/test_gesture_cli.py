@@ -152,3 +152,17 @@ def test_train_with_negatives(capsys, synth, workdir):
     code, _, err = _run(capsys, "train", str(synth / "clips"), "--out", str(workdir / "bad"), "--codebook", "40",
                         "--max-false-per-minute", "1")
     assert code != 0 and "negative time" in err
+
+
+def test_detect_with_a_shipped_model_by_name(capsys, synth):
+    from gesturelets.recognition.model_io import shipped_models
+
+    stream = str(synth / "streams" / "stream_0000.json")
+    code, out, err = _run(capsys, "detect", "--model", "synthetic", stream)
+    assert code == 0, err
+    assert "events" in _last_json(out)
+    if "research" not in shipped_models():
+        code, _, err = _run(capsys, "detect", "--model", "research", stream)
+        assert code != 0 and "not built in this installation" in err and "--recipe research" in err
+    code, _, err = _run(capsys, "detect", "--model", "nonesuch", stream)
+    assert code != 0 and "nonesuch" in err
