@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from gesturelets.recognition.estimator import BagOfGesturelets
-from gesturelets.recognition.evaluation import (bootstrap_intervals, evaluate_continuous, evaluate_streams,
-                                                format_annex_table)
+from gesturelets.recognition.evaluation import (bootstrap_intervals, evaluate_continuous, evaluate_recognition,
+                                                evaluate_streams, format_annex_table)
 from gesturelets.skeletons.sequence_file import Segment, SkeletonSequence, Track
 from gesturelets.recognition.synthetic import generate_clips, generate_streams
 from gesturelets.recognition.ward import SEGMENT_TYPES, frame_types, rates_from_counts, ward_counts
@@ -88,7 +88,7 @@ def test_continuous_errors_name_the_problem(model):
         evaluate_continuous(model, [s])
     t = generate_streams(1, seed=5, labels=["waving"])[0]
     t.segments = [g for g in t.segments if g.label not in ("waving", "clapping")]
-    with pytest.raises(ValueError, match="none of the model's gestures"):
+    with pytest.raises(ValueError, match="shares no gesture with the model"):
         evaluate_continuous(model, [t])
 
 
@@ -167,3 +167,43 @@ def test_evaluations_give_intervals_around_their_figures(model):
     cont = evaluate_continuous(model, generate_streams(3, seed=4, labels=["waving", "clapping"]))
     assert cont["intervals"]["items"] == 3
     assert "bootstrap over 3 tracks" in format_annex_table(cont)
+
+
+def _renamed(seqs, names):
+    for s in seqs:
+        s.segments = [Segment(g.track, names.get(g.label, g.label), g.start, g.end) for g in s.segments]
+    return seqs
+
+
+def test_test_data_that_shares_no_gesture_with_the_model_is_refused(model):
+    # the shipped model on MSR Action3D: every label unknown, formerly 73 % "accuracy" (all neutral)
+    clips = _renamed(generate_clips(3, seed=31, labels=LABELS), {"waving": "high arm wave", "clapping": "hand clap"})
+    for evaluate in (evaluate_recognition, evaluate_streams, evaluate_continuous):
+        with pytest.raises(ValueError, match="shares no gesture with the model: the model knows clapping, waving; "
+                                             "the test data has hand clap, high arm wave, neutral"):
+            evaluate(model, clips)
+
+
+def test_labels_the_model_does_not_know_are_left_out_and_named(model):
+    clips = _renamed(generate_clips(4, seed=32, labels=LABELS), {"clapping": "hand clap"})
+    res = evaluate_recognition(model, clips)
+    # only waving and neutral are scored: the hand claps are neither counted as neutral nor as errors
+    assert res["examples"] == 8 and res["skipped"] == 4
+    assert set(res["per_class"]) <= {"waving", "neutral"} and res["confusion"]["matrix"][0] == [0, 0, 0]
+    assert res["unknown_labels"] == {"hand clap": 4} and res["shared_labels"] == ["waving"]
+    assert len(res["warnings"]) == 1 and "hand clap (4)" in res["warnings"][0]
+    streams = evaluate_streams(model, clips, repeats=2)
+    assert list(streams["per_class"]) == ["waving"] and streams["unknown_labels"] == {"hand clap": 4}
+    assert "negative time" in streams["warnings"][0]
+    # the neutral and distractor labels are the neutral class: no warning for them
+    quiet = _renamed(generate_clips(2, seed=33, labels=LABELS), {"clapping": "other:pointing"})
+    assert evaluate_recognition(model, quiet)["warnings"] == []
+
+
+def test_test_data_of_another_joint_set_is_scored_with_a_warning(model):
+    clips = generate_clips(2, seed=34, labels=LABELS, joint_set="openpose18")
+    for evaluate in (evaluate_recognition, evaluate_continuous):
+        res = evaluate(model, clips)
+        assert len(res["warnings"]) == 1
+        assert "trained on coco17 joints, the test data has openpose18 joints" in res["warnings"][0]
+    assert evaluate_recognition(model, generate_clips(2, seed=34, labels=LABELS))["warnings"] == []

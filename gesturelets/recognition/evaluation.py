@@ -14,8 +14,13 @@
 * ``continuous``: the same metrics on each labelled track as it was recorded (no concatenation):
   what a robot watching one person sees (:func:`evaluate_continuous`).
 
-Labels the model does not know count as its neutral class where it has one (and are otherwise
-skipped in ``recognition``, negative time in ``streams``).
+Which labels are scored (:func:`check_labels`): the test data must share at least one gesture with the
+model (``ValueError`` otherwise: a model scored on gestures it never learned gives a number about
+nothing). ``neutral`` and the distractor labels ``other`` / ``other:...`` are the model's neutral
+class. Any other label the model does not know is reported in ``unknown_labels`` with a warning:
+``recognition`` leaves it out of the accuracy, ``streams`` and ``continuous`` count its frames as
+negative time (a gesture the model was not trained on should not fire it). Test data of another
+joint set than the model's is read through the canonical joints, with a warning (``warnings``).
 
 ``streams`` and ``continuous`` also give 95 % intervals (``intervals``) of every class's tpr and tnr
 and of the false alarms a minute, by bootstrap over the test items: the clips (``streams``; each
@@ -40,7 +45,7 @@ from gesturelets.recognition.ward import (NEGATIVE_RATES, NEGATIVE_TYPES, POSITI
                    rates_from_counts)
 
 __all__ = ["evaluate_recognition", "evaluate_streams", "evaluate_continuous", "bootstrap_intervals",
-           "format_annex_table", "plot_pies"]
+           "check_labels", "LabelCheck", "format_annex_table", "plot_pies"]
 
 INTERVAL_RESAMPLES = 1000
 _POSITIVE = [SEGMENT_TYPES.index(k) for k in POSITIVE_TYPES]
@@ -48,26 +53,85 @@ _NEGATIVE = [SEGMENT_TYPES.index(k) for k in NEGATIVE_TYPES]
 
 
 def _examples(model, sequences):
-    """The labelled segments of ``sequences`` as the model reads them: (X, y, frame rate, estimator)."""
+    """The labelled segments of ``sequences`` as the model reads them: (X, y, frame rate, estimator,
+    warnings about the joint sets)."""
     from gesturelets.recognition.datasets import labelled_examples
 
     seqs = list(sequences)
-    est, canonical = recording_reader(model, {s.joint_set for s in seqs})
+    sets = {s.joint_set for s in seqs}
+    est, canonical = recording_reader(model, sets)
     X, y, _ = labelled_examples(seqs, joint_set="canonical" if canonical else None)
-    return X, [str(v) for v in y], _fps(seqs), est
+    return X, [str(v) for v in y], _fps(seqs), est, joint_set_warnings(estimator_of(model), sets)
+
+
+def joint_set_warnings(est, joint_sets) -> list[str]:
+    """What to tell a user whose test data comes from another skeleton source than the model's."""
+    own = str(est.joint_set) if est.joint_set != "canonical" else None
+    others = sorted(set(joint_sets) - {own, "canonical"}) if own else []
+    if not others:
+        return []
+    return [f"the model was trained on {own} joints, the test data has {', '.join(others)} joints: both are "
+            f"read through the 15 canonical joints, so this measures the model on another skeleton source "
+            f"(the live service detects nothing when the camera's joint set lacks {own}'s joints)"]
+
+
+class LabelCheck:
+    """How a model's classes meet the test data's labels: ``mapped(label)`` is the class a test label
+    is scored as (None: left out), ``unknown`` counts the segments of labels the model does not know
+    (neither its classes nor the neutral / distractor labels), ``warnings`` says so."""
+
+    def __init__(self, est, labels) -> None:
+        from collections import Counter
+
+        from gesturelets.recognition.estimator import is_negative_label
+
+        self.classes = [str(c) for c in est.classes_]
+        self.neutral = self.classes[est.neutral_index_] if est.neutral_index_ >= 0 else None
+        self.gestures = [c for c in self.classes if c != self.neutral]
+        negative = {str(est.neutral_label)}
+        counts = Counter(map(str, labels))
+        self._negative = {l for l in counts if l in negative or is_negative_label(l)} - set(self.classes)
+        self.unknown = {l: n for l, n in sorted(counts.items()) if l not in self.classes and l not in self._negative}
+        self.shared = sorted(l for l in counts if l in self.gestures)
+        if not self.shared:
+            raise ValueError(f"the test data shares no gesture with the model: the model knows "
+                             f"{', '.join(self.gestures)}; the test data has {', '.join(sorted(counts)) or 'no labels'}. "
+                             f"Evaluate a model trained on these labels, or label the clips with the model's "
+                             f"gesture names")
+        self.warnings = []
+        if self.unknown:
+            shown = ", ".join(f"{l} ({n})" for l, n in list(self.unknown.items())[:8])
+            more = f" and {len(self.unknown) - 8} more" if len(self.unknown) > 8 else ""
+            self.warnings.append(
+                f"{sum(self.unknown.values())} test segments have labels the model does not know: {shown}{more}; "
+                f"only the gestures both share are scored ({', '.join(self.shared)}): the recognition accuracy "
+                f"leaves them out, streams count them as negative time. If they are the model's gestures under "
+                f"other names, relabel them")
+
+    def mapped(self, label: str, unknown_as_negative: bool) -> str | None:
+        """The class ``label`` is scored as; None: no class (negative time in streams, left out of the
+        recognition accuracy)."""
+        if label in self.classes:
+            return label
+        if label in self._negative or unknown_as_negative:
+            return self.neutral
+        return None
+
+    @property
+    def shared_in_class_order(self) -> list[str]:
+        return [c for c in self.gestures if c in self.shared]
+
+    def report(self) -> dict:
+        return {"unknown_labels": dict(self.unknown), "shared_labels": list(self.shared)}
+
+
+def check_labels(model, labels) -> LabelCheck:
+    """The :class:`LabelCheck` of a model against test labels; ValueError when they share no gesture."""
+    return LabelCheck(estimator_of(model), labels)
 
 
 def _fps(seqs: list) -> float:
     return float(np.median([s.fps for s in seqs])) if seqs else 30.0
-
-
-def _map_label(est, label: str):
-    classes = set(map(str, est.classes_))
-    if label in classes:
-        return label
-    if est.neutral_index_ >= 0:
-        return str(est.classes_[est.neutral_index_])
-    return None
 
 
 def _tick(progress, cancelled, done, total):
@@ -79,12 +143,12 @@ def _tick(progress, cancelled, done, total):
 
 def evaluate_recognition(model, sequences: Iterable[SkeletonSequence], progress: Callable | None = None,
                          cancelled: Callable | None = None) -> dict:
-    X, y, _, est = _examples(estimator_of(model), sequences)
-    pairs = [(x, _map_label(est, l)) for x, l in zip(X, y)]
+    X, y, _, est, warnings = _examples(estimator_of(model), sequences)
+    if not X:
+        raise ValueError("no labelled test segments to classify")
+    check = LabelCheck(est, y)
+    pairs = [(x, check.mapped(l, unknown_as_negative=False)) for x, l in zip(X, y)]
     pairs = [(x, l) for x, l in pairs if l is not None]
-    if not pairs:
-        raise ValueError("no test segment has a label the model knows "
-                         f"({', '.join(map(str, est.classes_))})")
     labels = [str(c) for c in est.classes_]
     pred = []
     step = max(1, len(pairs) // 50)
@@ -104,7 +168,8 @@ def evaluate_recognition(model, sequences: Iterable[SkeletonSequence], progress:
     acc = float(np.trace(mat) / mat.sum())
     return {"protocol": "recognition", "accuracy": round(acc, 4), "examples": int(mat.sum()),
             "skipped": len(X) - len(pairs), "per_class": per_class,
-            "confusion": {"labels": labels, "matrix": mat.tolist()}}
+            "confusion": {"labels": labels, "matrix": mat.tolist()},
+            "warnings": warnings + check.warnings, **check.report()}
 
 
 class _Tally:
@@ -224,25 +289,17 @@ def bootstrap_intervals(counts: np.ndarray, frames: np.ndarray, false: np.ndarra
             "false_alarms_per_min": _percentiles(fa, 3)}
 
 
-def _targets_present(est, mapped: list) -> list[str]:
-    neutral = str(est.classes_[est.neutral_index_]) if est.neutral_index_ >= 0 else None
-    targets = [str(c) for c in est.classes_ if str(c) != neutral]
-    present = [c for c in targets if c in mapped]
-    if not present:
-        raise ValueError(f"the test data has none of the model's gestures ({', '.join(targets)})")
-    return present
-
-
 def evaluate_streams(model, sequences: Iterable[SkeletonSequence], repeats: int = 10, seed: int = 0,
                      progress: Callable | None = None, cancelled: Callable | None = None) -> dict:
-    X, y, fps, est = _examples(estimator_of(model), sequences)
+    X, y, fps, est, warnings = _examples(estimator_of(model), sequences)
     if not X:
         raise ValueError("no labelled test segments to build streams from")
     repeats = int(repeats)
     if repeats < 1:
         raise ValueError("repeats must be >= 1")
-    mapped = [_map_label(est, l) for l in y]
-    tally = _Tally(est, _targets_present(est, mapped), fps)
+    check = LabelCheck(est, y)
+    mapped = [check.mapped(l, unknown_as_negative=True) for l in y]
+    tally = _Tally(est, check.shared_in_class_order, fps)
     rng = np.random.default_rng(seed)
     for r in range(repeats):
         order = rng.permutation(len(X))
@@ -253,7 +310,8 @@ def evaluate_streams(model, sequences: Iterable[SkeletonSequence], repeats: int 
         tally.add(np.concatenate([X[k] for k in order]), segs,
                   items=np.repeat(order, [len(X[k]) for k in order]))
         _tick(progress, cancelled, r + 1, repeats)
-    return tally.result("streams", repeats=repeats, seed=int(seed))
+    return tally.result("streams", repeats=repeats, seed=int(seed), warnings=warnings + check.warnings,
+                        **check.report())
 
 
 def evaluate_continuous(model, sequences: Iterable[SkeletonSequence], progress: Callable | None = None,
@@ -271,21 +329,24 @@ def evaluate_continuous(model, sequences: Iterable[SkeletonSequence], progress: 
     seqs = [s for s in sequences if s.segments]
     if not seqs:
         raise ValueError("no sequence has labelled segments to compare the detector's events with")
+    warnings = joint_set_warnings(est, {s.joint_set for s in seqs})
     est, canonical = recording_reader(est, {s.joint_set for s in seqs})
+    check = LabelCheck(est, [g.label for s in seqs for g in s.segments])
     fps = _fps(seqs)
     recordings = []
     for seq in seqs:
         for track_id in sorted({g.track for g in seq.segments}):
             track = seq.track(track_id)
             kp = to_canonical(track.keypoints, seq.joint_set) if canonical else track.keypoints
-            segs = [(_map_label(est, g.label), g.start - track.start, g.end - track.start)
+            segs = [(check.mapped(g.label, unknown_as_negative=True), g.start - track.start, g.end - track.start)
                     for g in seq.segments if g.track == track_id]
             recordings.append((np.asarray(kp, np.float32), segs))
-    tally = _Tally(est, _targets_present(est, [l for _, segs in recordings for l, _, _ in segs]), fps)
+    tally = _Tally(est, check.shared_in_class_order, fps)
     for i, (kp, segs) in enumerate(recordings):
         tally.add(kp, segs)
         _tick(progress, cancelled, i + 1, len(recordings))
-    return tally.result("continuous", tracks=len(recordings))
+    return tally.result("continuous", tracks=len(recordings), warnings=warnings + check.warnings,
+                        **check.report())
 
 
 def format_annex_table(result: dict) -> str:

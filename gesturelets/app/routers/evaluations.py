@@ -3,7 +3,7 @@
 each test clip's labelled tracks as recorded -> the same rates)."""
 from __future__ import annotations
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Query
 
 from gesturelets.app.deps import Auth, JobsDep, StorageDep
 from gesturelets.app.jobs import JobSpec
@@ -20,6 +20,7 @@ def start_evaluation(body: EvaluationIn, storage: StorageDep, jobs: JobsDep) -> 
     storage.get_model(body.model_id)
     dataset = storage.get_dataset(body.dataset_id)
     clips = labelled_clips(storage, dataset, "test")
+    check_shared_labels(storage, body.model_id, dataset.id, clips)
     params = {"repeats": body.repeats, "seed": body.seed}
     ev, job = storage.create_evaluation_with_job(body.model_id, dataset.id, body.protocol, params, {
         "model_id": body.model_id, "dataset_id": dataset.id, "protocol": body.protocol, **params})
@@ -45,6 +46,22 @@ def start_evaluation(body: EvaluationIn, storage: StorageDep, jobs: JobsDep) -> 
         "model_dir": str(storage.model_dir(body.model_id)), "clips": clips, "protocol": body.protocol, **params},
         on_done=on_done))
     return Job.of(job)
+
+
+def check_shared_labels(storage, model_id: str, dataset_id: str, clips: list[dict]) -> None:
+    """422 before any job starts when the test split shares no gesture with the model (the job would
+    fail with the same message)."""
+    from gesturelets.recognition.evaluation import check_labels
+    from gesturelets.recognition.model_io import ModelFormatError, load_model
+
+    try:
+        model = load_model(storage.model_dir(model_id))
+    except (ModelFormatError, FileNotFoundError):
+        return  # the job says what is wrong with the model's files
+    try:
+        check_labels(model, [s["label"] for c in clips for s in c["segments"]])
+    except ValueError as e:
+        raise HTTPException(422, f"dataset {dataset_id}'s test split: {e}") from None
 
 
 @router.get("", response_model=list[Evaluation])
