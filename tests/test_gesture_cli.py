@@ -92,6 +92,31 @@ def test_evaluate_both_protocols(capsys, model_dir, synth, workdir):
     assert "1 tracks as recorded" in out
 
 
+def _relabelled(synth, folder, names):
+    from gesturelets.skeletons.sequence_file import Segment, read_skeleton_file, write_skeleton_file
+
+    folder.mkdir(exist_ok=True)
+    for f in sorted((synth / "clips").glob("*.json")):
+        seq = read_skeleton_file(f)
+        seq.segments = [Segment(g.track, names.get(g.label, g.label), g.start, g.end) for g in seq.segments]
+        write_skeleton_file(seq, folder / f.name)
+    return folder
+
+
+def test_evaluate_refuses_labels_the_model_does_not_know_and_warns_for_some(capsys, synth, model_dir, workdir):
+    msr = _relabelled(synth, workdir / "msr-like", {"waving": "high arm wave", "clapping": "hand clap",
+                                                     "walking": "jogging"})
+    code, out, err = _run(capsys, "evaluate", "--model", str(model_dir), str(msr))
+    assert code == 2 and "accuracy" not in out
+    assert "shares no gesture with the model: the model knows clapping, waving;" in err
+    some = _relabelled(synth, workdir / "some-known", {"clapping": "hand clap"})
+    code, out, err = _run(capsys, "evaluate", "--model", str(model_dir), str(some))
+    assert code == 0 and "warning: 4 test segments have labels the model does not know: hand clap (4)" in err
+    res = _last_json(out)
+    assert res["skipped"] == 4 and "clapping" not in res["per_class"]
+    assert "(4 of labels the model does not know left out)" in out
+
+
 def test_errors(capsys, synth, model_dir, workdir):
     code, _, err = _run(capsys, "train", str(synth / "clips"), "--out", str(workdir / "x"), "--labels", "dancing")
     assert code == 2 and "dancing" in err

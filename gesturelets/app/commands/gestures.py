@@ -136,6 +136,8 @@ def _train(args) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     save_model(model, args.out)
+    for w in model.training.get("warnings") or ():
+        print(f"warning: {w}", file=sys.stderr)
     print(json.dumps({"model": str(args.out), "labels": model.labels, "joint_set": model.joint_set,
                       "training": model.training, "metrics": model.metrics}))
     return 0
@@ -176,20 +178,24 @@ def _evaluate(args) -> int:
     try:
         if args.protocol == "recognition":
             res = evaluate_recognition(model, seqs, progress=_progress("evaluate"))
-            print(f"accuracy {res['accuracy']:.4f} on {res['examples']} segments")
-            for l, v in res["per_class"].items():
-                print(f"  {l:24s} {v['accuracy']:.3f} ({v['support']})")
+        elif args.protocol == "continuous":
+            res = evaluate_continuous(model, seqs, progress=_progress("evaluate"))
         else:
-            if args.protocol == "continuous":
-                res = evaluate_continuous(model, seqs, progress=_progress("evaluate"))
-            else:
-                res = evaluate_streams(model, seqs, repeats=args.repeats, seed=args.seed,
-                                       progress=_progress("evaluate"))
-            print(format_annex_table(res))
-            if args.plots:
-                plot_pies(res, args.plots)
+            res = evaluate_streams(model, seqs, repeats=args.repeats, seed=args.seed,
+                                   progress=_progress("evaluate"))
     except ValueError as e:
         raise UserError(str(e)) from None
+    for w in res.get("warnings") or ():
+        print(f"warning: {w}", file=sys.stderr)
+    if args.protocol == "recognition":
+        print(f"accuracy {res['accuracy']:.4f} on {res['examples']} segments"
+              + (f" ({res['skipped']} of labels the model does not know left out)" if res.get("skipped") else ""))
+        for l, v in res["per_class"].items():
+            print(f"  {l:24s} {v['accuracy']:.3f} ({v['support']})")
+    else:
+        print(format_annex_table(res))
+        if args.plots:
+            plot_pies(res, args.plots)
     print(json.dumps(res))
     return 0
 
