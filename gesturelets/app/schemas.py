@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from gesturelets.recognition.estimator import PAPER_PARAMS, BagOfGesturelets
+
 if TYPE_CHECKING:
     from gesturelets.app.storage import (ClipRecord, DatasetRecord, EvaluationRecord, EventRecord, JobRecord,
                                          ModelRecord)
@@ -172,31 +174,51 @@ class DatasetImportStarted(BaseModel):
     job: Job
 
 
+#: the estimator's defaults (the measured ones: docs/method.md); the paper's are TRAINING_PAPER_DEFAULTS
+_EST = BagOfGesturelets().get_params()
+
+
 class TrainingIn(BaseModel):
+    """A training job's parameters; each default is the estimator's (the same as ``gesturelets train``)."""
+
     model_config = ConfigDict(extra="forbid")
     dataset_id: str = Field(min_length=1, max_length=64)
     name: str = Field("model", min_length=1, max_length=200)
-    variant: Literal["neutral", "vanilla", "generated"] = "neutral"
-    alpha: float = Field(0.8, ge=0, le=100)
-    beta: float = Field(0.4, ge=0, le=100)
-    gamma: float = Field(1.0, ge=0, le=100)
-    codebook_size: int = Field(500, ge=2, le=5000)
-    neighbours: int = Field(2, ge=1, le=20)
-    weight_factor: float = Field(3.0, gt=0, le=1000)
-    arm_weight: float = Field(1.5, ge=0, le=100, description="weight of the arm block (elbows and wrists "
+    variant: Literal["neutral", "vanilla", "generated"] = _EST["variant"]
+    alpha: float = Field(_EST["alpha"], ge=0, le=100, description="velocity weight (the paper: 0.8)")
+    beta: float = Field(_EST["beta"], ge=0, le=100, description="acceleration weight (the paper: 0.4)")
+    gamma: float = Field(_EST["gamma"], ge=0, le=100, description="joint-angle velocity weight (with use_angles)")
+    codebook_size: int = Field(_EST["codebook_size"], ge=2, le=5000, description="codebook words K (the paper: 2000)")
+    neighbours: int = Field(_EST["neighbours"], ge=1, le=20, description="soft binning: nearest words a frame votes for")
+    weight_factor: float = Field(_EST["weight_factor"], gt=0, le=1000,
+                                 description="weight of a missed gesture against a false alarm in the thresholds")
+    normalisation: Literal["rms", "paper"] = Field(
+        _EST["normalisation"], description="rms: each descriptor block divided by its training RMS; paper: one unit norm")
+    use_angles: bool = Field(_EST["use_angles"], description="add the joint-angle velocity block (the paper does)")
+    arm_weight: float = Field(_EST["arm_weight"], ge=0, le=100, description="weight of the arm block (elbows and wrists "
                               "relative to their shoulder); 0 gives the paper's descriptor")
-    max_false_rate: float = Field(0.02, ge=0, lt=1, description="the most false-alarm time a gesture may add, "
-                                  "over the untuned detector's, for more detected time when the "
+    max_false_rate: float = Field(_EST["max_false_rate"], ge=0, lt=1, description="the most false-alarm time a gesture "
+                                  "may add, over the untuned detector's, for more detected time when the "
                                   "detector is tuned")
-    part_histograms: int = Field(3, ge=0, le=20, description="histograms of short stretches of each clip "
-                                 "(10-30% of its frames) the detector also trains on, so its frame scores "
+    part_histograms: int = Field(_EST["part_histograms"], ge=0, le=20, description="histograms of short stretches of "
+                                 "each clip (10-30% of its frames) the detector also trains on, so its frame scores "
                                  "rise over every part of a gesture; 0 trains on whole clips only (the paper)")
-    posture_words: int = Field(128, ge=0, le=2000, description="words of a second, small codebook of the "
-                               "body's shape alone (the neck over the shoulder width: a bow seen from the "
+    posture_words: int = Field(_EST["posture_words"], ge=0, le=2000, description="words of a second, small codebook "
+                               "of the body's shape alone (the neck over the shoulder width: a bow seen from the "
                                "front); 0 gives the paper's single codebook")
-    posture_weight: float = Field(0.15, ge=0, lt=1, description="the share of each frame's vote that goes to its "
-                                  "posture words")
+    posture_weight: float = Field(_EST["posture_weight"], ge=0, lt=1, description="the share of each frame's vote that "
+                                  "goes to its posture words")
     seed: int = 0
+
+
+#: the paper's values of TrainingIn's parameters (the dashboard's "Paper defaults")
+TRAINING_PAPER_DEFAULTS = {k: v for k, v in {**_EST, **PAPER_PARAMS}.items() if k in TrainingIn.model_fields}
+
+
+class TrainingDefaults(BaseModel):
+    measured: dict[str, Any] = Field(description="the defaults of POST /api/training (the estimator's, measured "
+                                                 "best: docs/method.md)")
+    paper: dict[str, Any] = Field(description="the paper's values of the same parameters")
 
 
 EvaluationProtocol = Literal["recognition", "streams", "continuous"]
@@ -251,14 +273,22 @@ class Model(BaseModel):
     metrics: dict[str, Any]
     dataset_id: str | None
     job_id: str | None
+    live_problem: str | None = Field(None, description="why the model cannot detect gestures on the poses of "
+                                                       "the server's live pose model (null: it can)")
     created_at: datetime
 
     @classmethod
-    def of(cls, model: ModelRecord) -> "Model":
+    def of(cls, model: ModelRecord, live_joint_set: str | None = None) -> "Model":
+        """``live_joint_set``: the joint set of the server's live pose model (fills ``live_problem``)."""
+        problem = None
+        if live_joint_set and model.joint_set:
+            from gesturelets.recognition.live import live_problem
+            problem = live_problem(model.joint_set, live_joint_set)
         return cls(id=model.id, name=model.name, origin=model.origin, active=model.active,
                    labels=[str(x) for x in model.labels or []], joint_set=model.joint_set,
                    params=model.params or {}, summary=model.summary or {}, metrics=model.metrics or {},
-                   dataset_id=model.dataset_id, job_id=model.job_id, created_at=ts(model.created_at))
+                   dataset_id=model.dataset_id, job_id=model.job_id, live_problem=problem,
+                   created_at=ts(model.created_at))
 
 
 class Event(BaseModel):

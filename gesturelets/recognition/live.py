@@ -29,7 +29,7 @@ from gesturelets.skeletons.joints import get_joint_set, joint_order, to_canonica
 from gesturelets.skeletons.sequence_file import SkeletonSequence
 
 __all__ = ["TRACK_TIMEOUT_FRAMES", "LiveDetector", "PoseMapping", "detect_sequence", "estimator_of",
-           "model_joint_set", "model_labels", "recording_reader", "stream_mapping"]
+           "live_problem", "model_joint_set", "model_labels", "recording_reader", "stream_mapping"]
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +85,17 @@ def stream_mapping(source: str, target: str) -> PoseMapping | None:
         return PoseMapping(source, canonical=True)
     order = joint_order(source, target)
     return None if order is None else PoseMapping(source, order=order)
+
+
+def live_problem(model_joint_set: str, stream_joint_set: str) -> str | None:
+    """Why a model of ``model_joint_set`` cannot detect anything on a stream of ``stream_joint_set``
+    poses (what :class:`LiveDetector` would warn about); None when it can."""
+    if stream_mapping(stream_joint_set, model_joint_set) is not None:
+        return None
+    model_js, stream_js = get_joint_set(model_joint_set), get_joint_set(stream_joint_set)
+    missing = [j for j in model_js.joints if j not in stream_js.joints]
+    return (f"the model reads {model_js.name} joints and the live poses are {stream_js.name}, which lack "
+            f"{', '.join(missing[:4])}{' and more' if len(missing) > 4 else ''}: it would detect no gesture")
 
 
 def recording_reader(model: GestureModel | BagOfGesturelets,

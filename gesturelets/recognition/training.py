@@ -11,9 +11,16 @@ from gesturelets.recognition.estimator import BagOfGesturelets
 from gesturelets.recognition.model_io import GestureModel
 from gesturelets.skeletons.sequence_file import SkeletonSequence
 
-__all__ = ["train_model", "examples_from_sequences", "PARAM_NAMES"]
+__all__ = ["train_model", "examples_from_sequences", "training_warnings", "PARAM_NAMES", "FEW_EXAMPLES",
+           "UNBALANCED_RATIO"]
 
 PARAM_NAMES = tuple(BagOfGesturelets().get_params())
+#: a gesture with fewer training examples than this gets a warning: on MSR Action3D (about 15 takes
+#: of 5 people a gesture) and the synthetic sets (25-150 clips a gesture) the detector learned each
+#: gesture; a handful of clips of one person gives thresholds and words of that person only
+FEW_EXAMPLES = 10
+#: the most examples of one gesture over the fewest of another before the set is called unbalanced
+UNBALANCED_RATIO = 5.0
 
 
 def examples_from_sequences(sequences: Iterable[SkeletonSequence], joint_set: str | None = None):
@@ -60,4 +67,34 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
         "fit_seconds": round(time.time() - t0, 2),
         **{k: v for k, v in est.training_summary_.items() if k not in ("examples", "frames", "per_label")},
     }
+    training["warnings"] = training_warnings(est, y)
     return GestureModel(estimator=est, name=name, training=training, metrics={})
+
+
+def training_warnings(est: BagOfGesturelets, y: list[str]) -> list[str]:
+    """What is missing from a training set that trained anyway: gestures with few examples, a
+    codebook smaller than asked, a neutral variant without neutral examples, unbalanced gestures."""
+    out = []
+    counts = Counter(map(str, y))
+    neutral = str(est.classes_[est.neutral_index_]) if est.neutral_index_ >= 0 else None
+    gestures = [str(c) for c in est.classes_ if str(c) != neutral]
+    few = [f"{g} ({counts.get(g, 0)})" for g in gestures if counts.get(g, 0) < FEW_EXAMPLES]
+    if few:
+        out.append(f"few training examples: {', '.join(few)}; a gesture needs {FEW_EXAMPLES} or more labelled "
+                   f"clips, of several people, for thresholds that hold on people the model has not seen")
+    asked, got = int(est.codebook_size), int(est.codebook_.size)
+    if got < asked:
+        out.append(f"the codebook has {got} words, not the {asked} asked: the training clips hold only "
+                   f"{est.training_summary_.get('descriptors', got)} distinct poses; label more (or longer) "
+                   f"clips, or ask for fewer words")
+    if est.variant == "neutral" and neutral is None:
+        out.append(f"variant 'neutral' without {est.neutral_label!r} examples: the model has no neutral class, so "
+                   f"nothing resets the detectors between gestures; label some standing-still stretches "
+                   f"{est.neutral_label!r} (or train the 'vanilla' variant)")
+    if len(gestures) > 1:
+        most = max(gestures, key=lambda g: counts.get(g, 0))
+        least = min(gestures, key=lambda g: counts.get(g, 0))
+        if counts.get(least, 0) and counts[most] / counts[least] > UNBALANCED_RATIO:
+            out.append(f"unbalanced gestures: {most} has {counts[most]} examples, {least} {counts[least]}; the "
+                       f"rarer ones are found less often")
+    return out

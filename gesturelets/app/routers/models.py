@@ -8,12 +8,13 @@ import shutil
 import zipfile
 from pathlib import Path
 
-from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from gesturelets.app.active_model import ActiveModel
 from gesturelets.app.deps import ActiveModelDep, Auth, SettingsDep, StorageDep
 from gesturelets.app.schemas import Model
+from gesturelets.app.settings import Settings
 from gesturelets.app.storage import ModelRecord, Storage, new_id
 from gesturelets.app.uploads import multipart_body_schema, receive_upload
 from gesturelets.app.worker import model_info
@@ -29,11 +30,26 @@ def model_format_errors() -> tuple[type[BaseException], ...]:
     return (ModelFormatError,)
 
 
-def activate_model(storage: Storage, holder: ActiveModel, model_id: str) -> ModelRecord:
-    """Load the model from disk and make it the live one (blocking; call from a thread)."""
+def live_joint_set(settings: Settings) -> str:
+    """The joint set of the poses live streams and sources give (the server's pose model)."""
+    from gesturelets.inference.models import pose_joint_set
+    return pose_joint_set(settings.pose_model)
+
+
+def activate_model(storage: Storage, holder: ActiveModel, model_id: str, live_joint_set: str | None = None,
+                   force: bool = False) -> ModelRecord:
+    """Load the model from disk and make it the live one (blocking; call from a thread). A model that
+    cannot read the live pose model's joints is refused (409) unless ``force``."""
+    from gesturelets.recognition.live import live_problem
     from gesturelets.recognition.model_io import load_model
 
     record = storage.get_model(model_id)
+    problem = live_problem(record.joint_set, live_joint_set) if live_joint_set and record.joint_set else None
+    if problem and not force:
+        raise HTTPException(409, f"model {record.name!r} cannot run on the camera: {problem} on the live "
+                                 f"streams. Train it on clips extracted by this server (their joints are "
+                                 f"{live_joint_set}), or activate with ?force=true for clients that send "
+                                 f"{record.joint_set} skeletons themselves")
     try:
         model = load_model(storage.model_dir(model_id))
     except model_format_errors() as e:
@@ -46,21 +62,27 @@ def activate_model(storage: Storage, holder: ActiveModel, model_id: str) -> Mode
 
 
 @router.get("", response_model=list[Model])
-def list_models(storage: StorageDep) -> list[Model]:
-    return [Model.of(r) for r in storage.list_models()]
+def list_models(storage: StorageDep, settings: SettingsDep) -> list[Model]:
+    live = live_joint_set(settings)
+    return [Model.of(r, live) for r in storage.list_models()]
 
 
 @router.get("/{model_id}", response_model=Model, responses=errors(404))
-def get_model(model_id: str, storage: StorageDep) -> Model:
-    return Model.of(storage.get_model(model_id))
+def get_model(model_id: str, storage: StorageDep, settings: SettingsDep) -> Model:
+    return Model.of(storage.get_model(model_id), live_joint_set(settings))
 
 
 @router.post("/{model_id}/activate", response_model=Model, dependencies=[Auth], responses=errors(401, 404, 409, 422),
-             summary="Make this the live model; open streams switch at their next frame")
-async def activate(model_id: str, storage: StorageDep, holder: ActiveModelDep) -> Model:
+             summary="Make this the live model; open streams switch at their next frame (409 for a model that "
+                     "cannot read the live pose model's joints, unless force)")
+async def activate(model_id: str, storage: StorageDep, holder: ActiveModelDep, settings: SettingsDep,
+                   force: bool = Query(False, description="activate a model that cannot read the live pose "
+                                                          "model's joints (for clients that send their own "
+                                                          "skeletons of its joint set)")) -> Model:
+    live = live_joint_set(settings)
     async with _activate_lock:
-        record = await run_in_threadpool(activate_model, storage, holder, model_id)
-    return Model.of(record)
+        record = await run_in_threadpool(activate_model, storage, holder, model_id, live, force)
+    return Model.of(record, live)
 
 
 @router.get("/{model_id}/export", responses={**errors(404), 200: {
@@ -91,7 +113,7 @@ async def import_model(request: Request, settings: SettingsDep, storage: Storage
         record = await run_in_threadpool(_import_file, storage, up.path, Path(up.filename).name)
     finally:
         up.discard()
-    return Model.of(record)
+    return Model.of(record, live_joint_set(settings))
 
 
 def _import_file(storage: Storage, path: Path, filename: str) -> ModelRecord:

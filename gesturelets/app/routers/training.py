@@ -6,11 +6,12 @@ import shutil
 
 from fastapi import APIRouter, HTTPException
 
-from gesturelets.app.deps import Auth, JobsDep, StorageDep
+from gesturelets.app.deps import Auth, JobsDep, SettingsDep, StorageDep
 from gesturelets.app.jobs import JobSpec
-from gesturelets.app.schemas import Job, TrainingIn
+from gesturelets.app.schemas import TRAINING_PAPER_DEFAULTS, Job, TrainingDefaults, TrainingIn
 from gesturelets.app.storage import DatasetRecord, Storage, new_id
 from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.models import live_joint_set
 
 router = APIRouter(prefix="/api/training", tags=["training"])
 
@@ -38,9 +39,17 @@ def labelled_clips(storage: Storage, dataset: DatasetRecord, split: str) -> list
     return out
 
 
+@router.get("/defaults", response_model=TrainingDefaults,
+            summary="The training parameters' defaults (measured) and the paper's values")
+def training_defaults() -> TrainingDefaults:
+    measured = {k: f.default for k, f in TrainingIn.model_fields.items() if k not in ("dataset_id", "name")}
+    return TrainingDefaults(measured=measured,
+                            paper={**measured, **{k: v for k, v in TRAINING_PAPER_DEFAULTS.items() if k in measured}})
+
+
 @router.post("", status_code=202, response_model=Job, dependencies=[Auth], responses=errors(401, 404, 409, 422),
              summary="Train a model on the dataset's train split")
-def start_training(body: TrainingIn, storage: StorageDep, jobs: JobsDep) -> Job:
+def start_training(body: TrainingIn, storage: StorageDep, jobs: JobsDep, settings: SettingsDep) -> Job:
     dataset = storage.get_dataset(body.dataset_id)
     clips = labelled_clips(storage, dataset, "train")
     labels = sorted({s["label"] for c in clips for s in c["segments"]})
@@ -55,19 +64,27 @@ def start_training(body: TrainingIn, storage: StorageDep, jobs: JobsDep) -> Job:
     work = storage.new_tmp_dir(f"train-{model_id}-")
 
     def on_done(result: dict) -> dict:
+        from gesturelets.recognition.live import live_problem
+
         dest = storage.model_dir(model_id)
         try:
             os.replace(result["model_dir"], dest)
             info = dict(result.get("info") or {})
             info.setdefault("params", params)
             info.setdefault("labels", labels)
+            summary = info["summary"] = dict(info.get("summary") or {})
+            warnings = summary["warnings"] = list(summary.get("warnings") or [])
+            problem = live_problem(info["joint_set"], live_joint_set(settings)) if info.get("joint_set") else None
+            if problem:
+                warnings.append(f"this model cannot run on the camera: {problem} (train it on clips this server "
+                                f"extracted from videos)")
             storage.insert_model(model_id, body.name, "trained", info, dataset_id=dataset.id, job_id=job_id)
         except BaseException:
             shutil.rmtree(dest, ignore_errors=True)
             raise
         finally:
             shutil.rmtree(work, ignore_errors=True)
-        return {"model_id": model_id}
+        return {"model_id": model_id, "warnings": warnings}
 
     def on_fail(state: str, error: str) -> None:
         shutil.rmtree(work, ignore_errors=True)

@@ -33,6 +33,7 @@ __all__ = [
     "MODELS",
     "UnknownPoseModelError",
     "load_pose_model",
+    "pose_joint_set",
     "pose_model_config",
     "parse_size",
 ]
@@ -76,6 +77,11 @@ def pose_model_config(config_or_name: Any = None, **overrides: Any) -> BasePoseC
         raise TypeError(f"expected a model name, dict or config, got {type(config_or_name).__name__}")
     data.update({k: v for k, v in overrides.items() if v is not None})
     return _ADAPTER.validate_python(data)
+
+
+def pose_joint_set(name: str) -> str:
+    """The joint set a pose model gives, by name, without loading it."""
+    return MODELS[_check_name(name)][1].joint_set
 
 
 def load_pose_model(config_or_name: Any = None, execution=None, **overrides: Any) -> PoseModel:
