@@ -157,3 +157,16 @@ def test_console_script_detect_default_model(synth):
                         str(synth / "streams" / "stream_0000.json")], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "events" in json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_detect_takes_a_video_and_says_what_it_takes_for_anything_else(capsys, workdir):
+    from conftest import FIXTURES
+
+    junk = workdir / "clip.bin"
+    junk.write_bytes(bytes(range(256)) * 4)
+    code, _, err = _run(capsys, "detect", str(junk))
+    assert code == 2 and "detect takes a skeleton-sequence file (gesturelets extract VIDEO" in err
+    code, out, err = _run(capsys, "detect", str(FIXTURES / "sports2d_4x3.mp4"), "--size", "256x192")
+    assert code == 0, err
+    assert "extracting skeletons from sports2d_4x3.mp4 with movenet at 256x192" in err
+    assert isinstance(_last_json(out)["events"], list)

@@ -146,11 +146,23 @@ def _train(args) -> int:
 # --- detect ----------------------------------------------------------------------------------
 
 def _detect(args) -> int:
+    from gesturelets.app.worker import VIDEO_EXTENSIONS
     from gesturelets.recognition.live import detect_sequence
-    from gesturelets.skeletons.sequence_file import read_skeleton_file
+    from gesturelets.skeletons.sequence_file import SkeletonFormatError, read_skeleton_file
 
     model = _open_model(args.model)
-    seq = read_skeleton_file(args.file)
+    if Path(args.file).suffix.lower() in VIDEO_EXTENSIONS:
+        from gesturelets.app.commands.pose import extract_video
+
+        print(f"detect: extracting skeletons from {Path(args.file).name} with {args.pose_model} at "
+              f"{args.size[0]}x{args.size[1]} (gesturelets extract writes them to a file)", file=sys.stderr)
+        seq = extract_video(args.file, args.pose_model, args.size)
+    else:
+        try:
+            seq = read_skeleton_file(args.file)
+        except SkeletonFormatError as e:
+            raise UserError(f"{e}: detect takes a skeleton-sequence file (gesturelets extract VIDEO --out FILE "
+                            f"makes one) or a video ({', '.join(VIDEO_EXTENSIONS)})") from None
     labels = [l.strip() for l in args.labels.split(",")] if args.labels else None
     try:
         events = detect_sequence(model, seq, labels, args.min_probability)
@@ -399,6 +411,11 @@ def _ints(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
+def _pose_size(text: str) -> tuple[int, int]:
+    from gesturelets.app.commands.pose import _size
+    return _size(text)
+
+
 def register(sub) -> None:
     p = sub.add_parser("train", help="train a gesture model from labelled skeleton data",
                        description="Train a bag-of-gesturelets model. DATA: skeleton-sequence files/folders, "
@@ -412,8 +429,12 @@ def register(sub) -> None:
     _add_model_options(p)
     p.set_defaults(func=_train)
 
-    p = sub.add_parser("detect", help="run the online gesture detector over a skeleton-sequence file")
-    p.add_argument("file", metavar="FILE")
+    p = sub.add_parser("detect", help="run the online gesture detector over a skeleton-sequence file or a video")
+    p.add_argument("file", metavar="FILE", help="a skeleton-sequence file (gesturelets extract), or a video whose "
+                                                "skeletons are extracted first")
+    p.add_argument("--pose-model", default="movenet", dest="pose_model",
+                   help="a video's pose model (default movenet)")
+    p.add_argument("--size", type=_pose_size, default=(320, 240), help="a video's processing size (default 320x240)")
     p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
     p.add_argument("--out", default=None, help="also write {\"events\": [...]} to this file")
     p.add_argument("--labels", default=None, help="report only these labels a,b,...")

@@ -7,8 +7,12 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gesturelets.app.errors import UserError
+
+if TYPE_CHECKING:
+    from gesturelets.skeletons.sequence_file import SkeletonSequence
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 MODEL_HELP = ("pose model: movenet (default), openpose, or yolo-pose (a file you build with convert-models "
@@ -65,6 +69,20 @@ def _default_out(spec: str) -> Path:
         if name.isdigit():
             name = f"webcam{name}"
     return Path.cwd() / f"{name}.skeletons.json"
+
+
+def extract_video(path: str, model_name: str, size: tuple[int, int] | None) -> "SkeletonSequence":
+    """Skeletons with track ids of a video file (what ``extract`` writes), for commands that take a
+    video where they read skeletons."""
+    from gesturelets.inference.pipeline import extract_sequence
+    from gesturelets.inference.sources import SourceError, open_source
+
+    model = _load_model(model_name, size)
+    try:
+        with open_source(path) as source:
+            return extract_sequence(source, model)
+    except (SourceError, ValueError) as e:
+        raise UserError(str(e)) from None
 
 
 def _extract(args: argparse.Namespace) -> int:
