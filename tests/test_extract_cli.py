@@ -277,3 +277,30 @@ def test_a_person_hidden_for_a_moment_keeps_the_id_with_a_gap_in_the_track():
     assert np.flatnonzero(~seen).tolist() == list(range(20, 28))
     assert np.isnan(woman.keypoints[20:28, :, :2]).all() and (woman.keypoints[20:28, :, 2] == 0).all()
     assert (man.keypoints[..., 2] > 0).any(-1).all()
+
+
+def test_render_puts_each_track_id_at_its_persons_head():
+    """Two people side by side, the left one's arm reaching under the right one's head: each tag sits
+    above its own head (it used to sit at the leftmost joint, over the neighbour)."""
+    import numpy as np
+
+    from gesturelets.inference.render import draw_skeletons, track_colour
+    from gesturelets.skeletons.joints import get_joint_set
+
+    js = get_joint_set("coco17")
+    image = np.zeros((240, 320, 3), np.uint8)
+
+    def person(head_x, reach_x):
+        kp = np.zeros((js.size, 3), np.float32)
+        kp[:, 0], kp[:, 1], kp[:, 2] = head_x, np.linspace(80, 220, js.size), 1.0
+        kp[js.joints.index("nose")] = (head_x, 70, 1.0)
+        kp[js.joints.index("l_wrist")] = (reach_x, 150, 1.0)
+        return kp
+
+    drawn = draw_skeletons(image, [(0, person(90, 30)), (1, person(230, 40))], "coco17")
+    for track, head_x in ((0, 90), (1, 230)):
+        tag = np.all(drawn == np.array(track_colour(track), np.uint8), axis=-1)
+        tag[70:] = False  # the tag lies above the head; below it are the bones
+        ys, xs = np.nonzero(tag)
+        assert len(xs) > 20, track
+        assert abs((xs.min() + xs.max()) / 2 - head_x) <= 3 and ys.max() < 70, (track, xs.min(), xs.max())

@@ -66,11 +66,13 @@ def draw_skeletons(image: np.ndarray, people: Iterable[Any], joint_set: str, cop
             cv2.circle(out, tuple(pts[j]), radius, (255, 255, 255), -1, cv2.LINE_AA)
             cv2.circle(out, tuple(pts[j]), radius, colour, 1, cv2.LINE_AA)
         if ok.any():
-            x = int(np.clip(pts[ok, 0].min(), 0, w - 1))
-            y = int(np.clip(pts[ok, 1].min() - 3 * radius, 0, h - 1))
+            # centred above the topmost joint (the head), as the dashboard draws it: a tag at the body's
+            # left edge lands on a neighbour in a crowd
+            top = np.flatnonzero(ok)[np.argmin(pts[ok, 1])]
             label = f"id {track_id}"
             (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, font_scale, thick)
-            y = max(y, th + base + 1)
+            x = int(np.clip(pts[top, 0] - (tw + 4) // 2, 0, max(0, w - tw - 5)))
+            y = int(np.clip(pts[top, 1] - 3 * radius, th + base + 1, h - 1))
             cv2.rectangle(out, (x, y - th - base - 1), (x + tw + 4, y + 1), colour, -1)
             cv2.putText(out, label, (x + 2, y - base), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (0, 0, 0), thick,
                         cv2.LINE_AA)
