@@ -77,6 +77,15 @@ def test_paper_defaults_in_training_form():
                         "posture_words": 0}
 
 
+def test_pie_colours_are_the_command_lines():
+    """The dashboard's Ward pies and ``gesturelets evaluate --plots`` colour each rate alike."""
+    from gesturelets.recognition.evaluation import RATE_COLOURS
+
+    text = (STATIC / "js" / "charts.js").read_text(encoding="utf-8")
+    js = dict(re.findall(r'\["(\w+)", "[^"]+", "(#[0-9a-f]{6})"\]', text))
+    assert js == RATE_COLOURS
+
+
 if __name__ == "__main__":
     if sys.argv[1:] == ["--write"]:
         JOINT_SETS_JS.write_text(joint_sets_source(), encoding="utf-8")

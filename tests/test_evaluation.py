@@ -207,3 +207,17 @@ def test_test_data_of_another_joint_set_is_scored_with_a_warning(model):
         assert len(res["warnings"]) == 1
         assert "trained on coco17 joints, the test data has openpose18 joints" in res["warnings"][0]
     assert evaluate_recognition(model, generate_clips(2, seed=34, labels=LABELS))["warnings"] == []
+
+
+def test_plot_pies_paint_each_rate_in_the_dashboards_colour(tmp_path):
+    import matplotlib.image as mpimg
+
+    from gesturelets.recognition.evaluation import RATE_COLOURS, plot_pies
+
+    rates = {"tpr": 0.5, "uer": 0.0, "usr": 0.0, "fr": 0.0, "dr": 0.5, "tnr": 1.0, "oer": 0, "osr": 0, "mr": 0, "ir": 0}
+    (png,) = plot_pies({"per_class": {"waving": rates}}, tmp_path)
+    pixels = (mpimg.imread(png)[..., :3] * 255).round().astype(int).reshape(-1, 3)
+    present = {tuple(p) for p in pixels}
+    for k in ("tpr", "dr", "tnr"):
+        rgb = tuple(int(RATE_COLOURS[k][i:i + 2], 16) for i in (1, 3, 5))
+        assert rgb in present, k

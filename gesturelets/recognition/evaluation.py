@@ -48,6 +48,9 @@ __all__ = ["evaluate_recognition", "evaluate_streams", "evaluate_continuous", "b
            "check_labels", "LabelCheck", "format_annex_table", "plot_pies"]
 
 INTERVAL_RESAMPLES = 1000
+#: each Ward rate's colour in the pie charts: the dashboard's (static/js/charts.js; a test keeps them equal)
+RATE_COLOURS = {"tpr": "#16a34a", "uer": "#f59e0b", "usr": "#fcd34d", "fr": "#8b5cf6", "dr": "#dc2626",
+                "tnr": "#64748b", "oer": "#f97316", "osr": "#fdba74", "mr": "#a855f7", "ir": "#e11d48"}
 _POSITIVE = [SEGMENT_TYPES.index(k) for k in POSITIVE_TYPES]
 _NEGATIVE = [SEGMENT_TYPES.index(k) for k in NEGATIVE_TYPES]
 
@@ -414,7 +417,7 @@ def plot_pies(result: dict, directory) -> list[Path]:
                 continue
             keep = [(k, v) for k, v in zip(keys, vals) if v > 0]
             ax.pie([v for _, v in keep], labels=[f"{k} {v:.2f}" for k, v in keep], startangle=90,
-                   counterclock=False)
+                   counterclock=False, colors=[RATE_COLOURS[k] for k, _ in keep])
             ax.set_title(title)
         fig.suptitle(c)
         safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in c)
