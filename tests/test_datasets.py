@@ -92,8 +92,11 @@ def test_ntu_sample(shared_data):
     seq, = D.load_data(f"ntu:{shared_data / NTU}")
     k = seq.tracks[0].keypoints
     assert seq.joint_set == "ntu25" and (seq.width, seq.height) == (1920, 1080) and seq.fps == 30
-    assert k.shape == (103, 25, 3) and seq.segments[0].to_dict() == {"track": 0, "label": "drink water",
+    # A001 "drink water" is the models' "drinking" (one mapping, datasets.GESTURE_OF_ACTION)
+    assert k.shape == (103, 25, 3) and seq.segments[0].to_dict() == {"track": 0, "label": "drinking",
                                                                        "start": 0, "end": 103}
+    assert seq.meta["action_name"] == "drink water"
+    assert D.load_ntu_skeleton(shared_data / NTU, gesture_names=False)[0].segments[0].label == "drink water"
     assert seq.subject == 1 and seq.meta["action"] == 1 and seq.meta["camera"] == 1
     np.testing.assert_allclose(k[0, 0, :2], [1036.233, 519.1677], rtol=1e-6)
     cam, = D.load_ntu_skeleton(shared_data / NTU, space="camera")
@@ -179,14 +182,14 @@ def test_ntu_handmade_bodies_and_errors(tmp_path):
     p = tmp_path / "S002C003P008R001A023.skeleton"
     p.write_text(_ntu_text([[11], [11, 22], [22], [11, 22]]))
     seq, = D.load_data(f"ntu:{p}")
-    assert seq.segments and {s.label for s in seq.segments} == {"hand waving"}
+    assert seq.segments and {s.label for s in seq.segments} == {"waving"}  # A023 "hand waving", by its gesture name
     assert seq.subject == 8 and seq.meta["body_ids"] == [11, 22]
     a, b = seq.tracks
     assert (a.id, a.start, len(a.keypoints)) == (0, 0, 4) and (b.id, b.start, len(b.keypoints)) == (1, 1, 3)
     assert (a.keypoints[2, :, 2] == 0).all() and np.isnan(a.keypoints[2, :, :2]).all()   # body 11 absent in frame 2
     assert a.keypoints[0, 24, 2] == 0 and a.keypoints[0, 0, 2] == 1.0    # not tracked -> missing
-    assert [s.to_dict() for s in seq.segments] == [{"track": 0, "label": "hand waving", "start": 0, "end": 4},
-                                                   {"track": 1, "label": "hand waving", "start": 1, "end": 4}]
+    assert [s.to_dict() for s in seq.segments] == [{"track": 0, "label": "waving", "start": 0, "end": 4},
+                                                   {"track": 1, "label": "waving", "start": 1, "end": 4}]
     depth, = D.load_ntu_skeleton(p, space="depth")
     assert (depth.width, depth.height) == (512, 424) and depth.tracks[0].keypoints[0, 0, 0] == 200
     assert len(D.load_data(f"ntu:{tmp_path}")) == 1

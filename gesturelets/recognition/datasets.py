@@ -1,8 +1,8 @@
 """Dataset loaders: MSR Action3D, NTU RGB+D ``.skeleton``, OpenPose JSON folders, skeleton-sequence files.
 
 Everything becomes :class:`~gesturelets.skeletons.sequence_file.SkeletonSequence` objects. MSR Action3D and NTU takes
-carry one segment per take labelled by the action name (MSR ``"high arm wave"``, NTU
-``"drink water"``) and ``meta`` with ``dataset``, ``subject`` (an int: MSR ``sNN``, NTU ``Pnnn``;
+carry one segment per take labelled by the action name (MSR ``"high arm wave"``; NTU actions that are
+gestures by the gesture's name, ``"drink water"`` -> ``"drinking"``: :data:`GESTURE_OF_ACTION`) and ``meta`` with ``dataset``, ``subject`` (an int: MSR ``sNN``, NTU ``Pnnn``;
 ``seq.subject`` reads it), ``action`` (int code), ``take``/``file`` and, for NTU, ``setup``,
 ``camera``, ``replication``, ``body_ids``.
 
@@ -35,7 +35,7 @@ from gesturelets.skeletons.joints import get_joint_set, to_canonical
 from gesturelets.skeletons.sequence_file import Segment, SkeletonFormatError, SkeletonSequence, Track, read_skeleton_file
 
 __all__ = [
-    "DatasetError", "MSR_ACTIONS", "NTU_ACTIONS", "KNOWN_PREFIXES", "MSR_KNOWN_BAD",
+    "DatasetError", "MSR_ACTIONS", "NTU_ACTIONS", "GESTURE_OF_ACTION", "gesture_name", "KNOWN_PREFIXES", "MSR_KNOWN_BAD",
     "load_data", "load_msr_action3d", "load_ntu_skeleton", "load_openpose_json", "load_skeleton_files",
     "labelled_examples", "project_pinhole",
 ]
@@ -78,6 +78,22 @@ NTU_ACTIONS = dict(enumerate([
     "giving something to other person", "touch other person's pocket", "handshaking",
     "walking towards each other", "walking apart from each other",
 ], start=1))
+
+#: The one mapping of dataset action names onto the gesture vocabulary (bowing, clapping, drinking,
+#: jumping, waving): NTU RGB+D and PKU-MMD name their actions alike ("drink water" is the models'
+#: "drinking"). Loaders label a take of these actions with the gesture's name (the action's own in
+#: ``meta["action_name"]``). MSR Action3D's names are here for code that scores its takes as gestures;
+#: its loader keeps its 20 names (a benchmark of its own, where two waves would become one class).
+GESTURE_OF_ACTION = {
+    "bow": "bowing", "clapping": "clapping", "drink water": "drinking", "hand waving": "waving", "jump up": "jumping",
+    "high arm wave": "waving", "two hand wave": "waving", "hand clap": "clapping", "bend": "bowing",
+}
+
+
+def gesture_name(action: str) -> str:
+    """The gesture a dataset action is (:data:`GESTURE_OF_ACTION`), else the action's own name."""
+    return GESTURE_OF_ACTION.get(action, action)
+
 
 KNOWN_PREFIXES = ("msr-action3d", "ntu", "openpose-json")
 
@@ -345,7 +361,7 @@ def _parse_ntu(text: str, name: str, space: str) -> tuple[int, dict[int, list]]:
 
 
 def load_ntu_skeleton(path, space: str = "image", *, project: bool = False,
-                      mirror: bool = False) -> list[SkeletonSequence]:
+                      mirror: bool = False, gesture_names: bool = True) -> list[SkeletonSequence]:
     """NTU RGB+D / NTU 120 ``.skeleton`` files (one file, or every one in a folder, sorted).
 
     space: ``"image"`` (colour pixels, 1920x1080, the default), ``"depth"`` (depth pixels,
@@ -353,7 +369,9 @@ def load_ntu_skeleton(path, space: str = "image", *, project: bool = False,
     colour intrinsics to 1920x1080). Every body becomes a track (ids 0, 1, ... in order of first
     appearance; Kinect body ids in ``meta["body_ids"]``), spanning its first to its last frame
     (frames it is absent in are missing). One segment per track labelled by the action name
-    (``A001`` -> ``"drink water"``; unknown codes -> ``"A123"``). fps 30.
+    (``A002`` -> ``"eat meal/snack"``; unknown codes -> ``"A123"``), the actions that are gestures by the
+    gesture's name (``A001`` "drink water" -> ``"drinking"``, :data:`GESTURE_OF_ACTION`) unless
+    ``gesture_names`` is false. fps 30.
     """
     path = Path(path)
     if not path.exists():
@@ -370,7 +388,8 @@ def load_ntu_skeleton(path, space: str = "image", *, project: bool = False,
         codes = dict(zip(("setup", "camera", "subject", "replication", "action"),
                          (int(g) for g in m.groups()))) if m else {}
         action = codes.get("action")
-        label = NTU_ACTIONS.get(action, f"A{action:03d}") if action else None
+        action_name = NTU_ACTIONS.get(action, f"A{action:03d}") if action else None
+        label = gesture_name(action_name) if action_name and gesture_names else action_name
         tracks, segments = [], []
         for tid, (body_id, frames) in enumerate(bodies.items()):
             first, last = frames[0][0], frames[-1][0]
@@ -395,7 +414,8 @@ def load_ntu_skeleton(path, space: str = "image", *, project: bool = False,
         seq = SkeletonSequence(joint_set="ntu25", space=sp, fps=30.0, width=width, height=height, tracks=tracks,
                                segments=segments,
                                meta={"dataset": "ntu", "file": f.name, "body_ids": [int(b) for b in bodies],
-                                     "frames": n_frames, "mirrored": True, **codes})
+                                     "frames": n_frames, "mirrored": True, **codes,
+                                     **({"action_name": action_name} if action_name else {})})
         if mirror and sp == "image":
             _unmirror(seq)
         out.append(seq.validate())
