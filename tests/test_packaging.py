@@ -94,3 +94,14 @@ def test_runs_as_non_root_with_data_volume_and_health_check():
     from gesturelets.app.main import create_app
     from gesturelets.app.settings import Settings
     assert "/healthz" in create_app(Settings(_env_file=None)).openapi()["paths"]
+
+
+def test_user_documentation_needs_nothing_outside_the_clone():
+    """A user's clone has no ../shared (only the tests' real recordings live there, and those tests skip):
+    the README and docs/ send a reader to no document outside the repository."""
+    repo = REPO
+    for doc in [repo / "README.md", *sorted((repo / "docs").glob("*.md"))]:
+        text = doc.read_text(encoding="utf-8")
+        assert "DESIGN.md" not in text, doc.name
+        for ref in re.findall(r"`(docs/[\w.-]+\.md)`", text):
+            assert (repo / ref).is_file(), (doc.name, ref)
