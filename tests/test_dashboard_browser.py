@@ -495,3 +495,28 @@ def test_lost_stream_reconnects_by_itself_and_says_so(webcam_browser, tmp_path, 
         if again:
             again.stop()
         srv.stop()
+
+
+def test_api_docs_render_with_no_network(page):
+    """/docs (Swagger UI) and /redoc render from the package's own files: every request that would
+    leave this server is refused, and the pages still show the API's operations."""
+    from playwright.sync_api import expect
+    srv = page.server
+    outside: list[str] = []
+
+    def only_here(route):
+        if route.request.url.startswith(srv.base_url):
+            route.continue_()
+        else:
+            outside.append(route.request.url)
+            route.abort()
+    page.context.route("**/*", only_here)
+    page.goto(f"{srv.base_url}/docs")
+    expect(page.locator(".swagger-ui .opblock-summary-path", has_text="/api/clips").first).to_be_visible(timeout=30_000)
+    expect(page.locator(".swagger-ui .title")).to_contain_text("gesturelets")
+    shot(page, "api-docs")
+    page.goto(f"{srv.base_url}/redoc")
+    expect(page.locator("h1", has_text="gesturelets")).to_be_visible(timeout=30_000)
+    expect(page.locator("redoc")).to_contain_text("/api/clips")
+    shot(page, "api-redoc")
+    assert not outside, outside

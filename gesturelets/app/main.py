@@ -6,7 +6,8 @@ load the active model into ``app.state.active_model`` (streams read it per frame
 detector's kernels for it in a background thread (a first stream would otherwise wait for the
 compiler, seconds once per installation; later starts load them from numba's cache). Every router in
 ``app/routers/`` is included (``ROUTERS``).
-The dashboard (``static/``) is served at ``/``.
+The dashboard (``static/``) is served at ``/``, the API documentation at ``/docs`` and ``/redoc`` (no
+network needed: ``app/api_docs.py``).
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from gesturelets.app import metrics
 from gesturelets.app.routers import ROUTERS
 from gesturelets.app.active_model import ActiveModel
+from gesturelets.app.api_docs import install_api_docs
 from gesturelets.app.errors import UserError
 from gesturelets.app.jobs import JobHub, JobManager
 from gesturelets.app.settings import Settings
@@ -240,7 +242,8 @@ def _custom_openapi(app: FastAPI):
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    app = FastAPI(title="gesturelets", version=_version(), description=API_DESCRIPTION, lifespan=lifespan)
+    app = FastAPI(title="gesturelets", version=_version(), description=API_DESCRIPTION, lifespan=lifespan,
+                  docs_url=None, redoc_url=None)
     app.state.settings = settings
     app.state.active_model = ActiveModel()
     app.state.storage = app.state.jobs = None
@@ -253,6 +256,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(_RequestCounter)
     for router in ROUTERS:
         app.include_router(router)
+    install_api_docs(app)
     app.openapi = _custom_openapi(app)
     if STATIC_DIR.is_dir():
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
