@@ -19,3 +19,20 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"needs the real recordings in {SHARED_DATA} (not part of a fresh clone)")
     return SHARED_DATA
+
+
+def make_avi(src: Path, dest: Path) -> Path:
+    """An MPEG-4 part 2 AVI of a fixture video (what an old camera or a screen recorder writes, and
+    what no browser plays), made with PyAV's bundled FFmpeg."""
+    import av
+
+    with av.open(str(src)) as inp, av.open(str(dest), "w") as out:
+        vin = inp.streams.video[0]
+        vout = out.add_stream("mpeg4", rate=vin.average_rate)
+        vout.width, vout.height, vout.pix_fmt = vin.codec_context.width, vin.codec_context.height, "yuv420p"
+        for frame in inp.decode(vin):
+            for packet in vout.encode(frame.reformat(format="yuv420p")):
+                out.mux(packet)
+        for packet in vout.encode():
+            out.mux(packet)
+    return dest

@@ -16,7 +16,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from conftest import FIXTURES
+from conftest import FIXTURES, make_avi
 
 pytestmark = pytest.mark.browser
 
@@ -520,3 +520,28 @@ def test_api_docs_render_with_no_network(page):
     expect(page.locator("redoc")).to_contain_text("/api/clips")
     shot(page, "api-redoc")
     assert not outside, outside
+
+
+def test_an_avi_upload_plays_under_its_skeletons(page, tmp_path):
+    """An MPEG-4 AVI, which Chromium cannot play, shows its picture (the copy made at upload) under the
+    skeletons, on the Clips page and the Labelling page."""
+    from playwright.sync_api import expect
+    from service_fixtures import wait_job
+    avi = make_avi(CLIP, tmp_path / "old-camera.avi")
+    with api(page.server) as http:
+        r = http.post("/api/clips", files={"file": (avi.name, avi.read_bytes(), "video/x-msvideo")})
+        assert wait_job(http, r.json()["job"]["id"], timeout=180)["state"] == "succeeded"
+        clip_id = r.json()["clip"]["id"]
+    for route in (f"clips/{clip_id}", f"label/{clip_id}"):
+        page.goto_hash(route)
+        page.wait_for_function("() => { const v = document.querySelector('.player video');"
+                               " return v && v.readyState >= 2 && v.videoWidth === 640; }", timeout=60_000)
+        expect(page.locator(".player .player-note")).to_be_hidden()
+        # the picture is there: the video's pixels are not all one colour
+        spread = page.locator(".player video").evaluate("""v => { const c = document.createElement('canvas');
+            c.width = 64; c.height = 48; const g = c.getContext('2d'); g.drawImage(v, 0, 0, 64, 48);
+            const d = g.getImageData(0, 0, 64, 48).data; let lo = 255, hi = 0;
+            for (let i = 0; i < d.length; i += 4) { lo = Math.min(lo, d[i]); hi = Math.max(hi, d[i]); }
+            return hi - lo; }""")
+        assert spread > 40, f"the AVI clip's video shows no picture on {route}"
+    shot(page, "label-avi")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import FIXTURES
+from conftest import FIXTURES, make_avi
 from service_fixtures import free_port
 
 pytestmark = pytest.mark.browser
@@ -43,6 +43,10 @@ def server(tmp_path_factory):
         job = wait_job(http, r.json()["job"]["id"])
         assert job["state"] == "succeeded", job
         srv.clip_id = r.json()["clip"]["id"]
+        avi = make_avi(FIXTURES / "sports2d_4x3.mp4", tmp_path_factory.mktemp("avi") / "old-camera.avi")
+        r = http.post("/api/clips", files={"file": (avi.name, avi.read_bytes(), "video/x-msvideo")})
+        assert wait_job(http, r.json()["job"]["id"], timeout=180)["state"] == "succeeded"
+        srv.avi_clip_id = r.json()["clip"]["id"]
     yield srv
     srv.stop()
 
@@ -136,3 +140,18 @@ def test_labelling_draws_skeletons_over_the_video_in_firefox(firefox, server):
         })().catch(e => done('error: ' + e));""")
     _shot(firefox, "labelling")
     assert isinstance(pixels, int) and pixels > 50, f"no skeleton drawn over the video in Firefox ({pixels})"
+
+
+# the first frame decoded and shown: the element has data, its size, and no "cannot play" note
+PLAYING = """const v = document.querySelector('.player video');
+    const note = document.querySelector('.player .player-note');
+    if (note && !note.hidden) return 'note: ' + note.textContent;
+    return v && v.readyState >= 2 && v.videoWidth === 640 ? v.currentSrc : null;"""
+
+
+def test_an_avi_upload_plays_in_firefox(firefox, server):
+    """An MPEG-4 AVI (which Firefox cannot play) shows its picture through the copy made at upload."""
+    firefox.navigate(f"{server.base_url}/#/clips/{server.avi_clip_id}")
+    src = _wait_for(firefox, PLAYING, timeout=60)
+    _shot(firefox, "clip-avi")
+    assert src and not str(src).startswith("note"), f"the AVI clip's video did not play in Firefox: {src}"

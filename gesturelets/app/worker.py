@@ -171,15 +171,19 @@ def task_extract(p: dict, rep: Reporter) -> dict:
         from gesturelets.inference.pipeline import extract_sequence
         from gesturelets.inference.sources import open_source
 
+        from gesturelets.app.media import browser_video
+
         rep(0.0, None, "loading the pose model")
         model = load_pose_model(p["pose_model"])
+        media_type = browser_video(upload)
+        # a video the browsers cannot play gets a copy after the skeletons (about a third of the time)
+        extracting = rep.sub(0.02, 0.98 if media_type else 0.7)
         rep(0.02, None, "decoding video")
         with open_source(str(upload)) as source:
             total = source.frame_count
-            prog = rep.sub(0.02, 0.98)
 
             def progress(done, total_=None):
-                prog(done, total_ if total_ else (total or max(done, 1) * 2), "extracting skeletons")
+                extracting(done, total_ if total_ else (total or max(done, 1) * 2), "extracting skeletons")
             seq = extract_sequence(source, model, progress=progress)
     else:
         rep(0.1, None, f"reading {SKELETON_FORMATS.get(fmt, fmt)}")
@@ -190,8 +194,29 @@ def task_extract(p: dict, rep: Reporter) -> dict:
     if not seq.tracks:
         raise TaskError("no person was found in the clip" if fmt == "video" else "the file has no tracks")
     write_skeleton_file(seq, out)
+    summary = summarise(seq)
+    if fmt == "video":
+        summary["browser_video"] = _browser_video(upload, work, seq, media_type, rep.sub(0.7, 0.99))
     rep(1.0, None, "done")
-    return summarise(seq)
+    return summary
+
+
+def _browser_video(upload: Path, work: Path, seq, media_type: str | None, rep: Reporter) -> dict:
+    """What the dashboard plays: the upload itself when the browsers can, else a WebM copy in ``work``.
+    A copy that cannot be made leaves the skeletons ready and says why."""
+    from gesturelets.app.media import BROWSER_COPY, MediaError, make_browser_copy
+
+    if media_type is not None:
+        return {"file": None, "media_type": media_type}
+    rep(0.0, None, "making a copy the browser can play")
+    try:
+        make_browser_copy(upload, work / BROWSER_COPY, seq.fps, seq.num_frames,
+                          progress=lambda done, total: rep(done, total or max(done, 1) * 2,
+                                                           "making a copy the browser can play"))
+    except MediaError as e:
+        log.warning("no browser copy of %s: %s", upload.name, e)
+        return {"file": None, "media_type": None, "error": str(e)}
+    return {"file": BROWSER_COPY, "media_type": "video/webm"}
 
 
 def task_import(p: dict, rep: Reporter) -> dict:

@@ -47,11 +47,15 @@ def start_extraction(storage: Storage, jobs: JobManager, settings: Settings, cli
             shutil.rmtree(work, ignore_errors=True)
             return {"clip_id": clip_id, "deleted": True}
         os.replace(produced, clip_dir / "skeletons.json")
+        browser = summary.pop("browser_video", None)
+        if browser and browser.get("file"):
+            os.replace(work / browser["file"], clip_dir / browser["file"])
         shutil.rmtree(work, ignore_errors=True)
+        meta = {**storage.get_clip(clip_id).meta, **({"browser_video": browser} if browser else {})}
         storage.update_clip(clip_id, state="ready", progress=1.0, error=None, frames=summary["frames"],
                             fps=summary["fps"], width=summary.get("width"), height=summary.get("height"),
                             joint_set=summary["joint_set"], space=summary.get("space", "image"),
-                            tracks=summary["tracks"], segments=summary.get("segments", []))
+                            tracks=summary["tracks"], segments=summary.get("segments", []), meta=meta)
         return {"clip_id": clip_id, "frames": summary["frames"], "tracks": len(summary["tracks"])}
 
     def on_fail(state: str, error: str) -> None:
@@ -140,18 +144,21 @@ def _ascii(s: str) -> str:
     return "".join(c if c.isascii() and c.isprintable() and c not in '"\\' else "_" for c in s)
 
 
-@router.get("/{clip_id}/video", responses={**errors(400, 404, 416), 200: {"description": "the uploaded video",
-            "content": {"video/mp4": {}}}, 206: {"description": "the requested byte range"}},
-            summary="Download the uploaded video (HTTP Range requests supported for seeking)")
+@router.get("/{clip_id}/video", responses={**errors(400, 404, 416), 200: {
+            "description": "the clip's video as the browsers play it: the upload itself (H.264 MP4, WebM), or a "
+                           "VP9 WebM copy made at extraction of one they cannot play (AVI, MKV, ...)",
+            "content": {"video/mp4": {}, "video/webm": {}}}, 206: {"description": "the requested byte range"}},
+            summary="Download the clip's video, browser-playable (HTTP Range requests supported for seeking)")
 def get_video(clip_id: str, request: Request, storage: StorageDep) -> Response:
     clip = storage.get_clip(clip_id)
     if not clip.has_video or not clip.upload_file:
         raise HTTPException(404, f"clip {clip_id} has no video (it was uploaded as {clip.upload_format})")
-    path = storage.clip_dir(clip_id) / clip.upload_file
+    browser = (clip.meta or {}).get("browser_video") or {}
+    path = storage.clip_dir(clip_id) / (browser.get("file") or clip.upload_file)
     if not path.is_file():
         raise HTTPException(404, f"the video of clip {clip_id} is missing on disk")
-    media = mimetypes.guess_type(path.name)[0] or "application/octet-stream"
-    if path.suffix.lower() == ".mkv":
+    media = browser.get("media_type") or mimetypes.guess_type(path.name)[0] or "application/octet-stream"
+    if not browser and path.suffix.lower() == ".mkv":
         media = "video/x-matroska"
     resp = FileResponse(path, media_type=media, filename=None)
     rng = request.headers.get("range")
