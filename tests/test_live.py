@@ -185,3 +185,64 @@ def test_a_recording_runs_track_by_track_and_through_canonical_joints_for_anothe
     assert [_key(d) for d in detect_sequence(model, op)] == [_key(d) for d in expected]
     assert [d.label for d in detect_sequence(model, rec, labels=[got[0].label])] == \
         [d.label for d in got if d.label == got[0].label]
+
+
+def _run_live(model, kp, fps=15.0, **settings):
+    live = LiveDetector(fps=fps)
+    live.set_model(model, **settings)
+    out = []
+    for f in range(len(kp)):
+        out += live.update(f, {0: kp[f]}, "coco17")
+    return out + live.flush()
+
+
+def test_refractory_time_sends_no_second_event_of_a_gesture_for_a_person_within_it(model, stream):
+    seq, kp = stream
+    twice = np.concatenate([kp, kp])  # the same four gestures again at once: each one repeats
+    every = _run_live(model, twice)
+    assert len({d.label for d in every}) >= 2 and len(every) >= 4
+    wait = len(kp) / 15.0 * 0.75   # shorter than a pass, longer than most gaps between repeats
+    expected, last = [], {}
+    for d in every:  # the rule, applied to the events the detector gives without it
+        key = (d.track, d.label)
+        if key in last and d.emitted / 15.0 - last[key] < wait:
+            continue
+        last[key] = d.emitted / 15.0
+        expected.append(d)
+    assert len(expected) < len(every)
+    assert [_key(d) for d in _run_live(model, twice, refractory_s=wait)] == [_key(d) for d in expected]
+    # off by default; per person: another track's same gesture is not held back
+    assert [_key(d) for d in _run_live(model, twice, refractory_s=0.0)] == [_key(d) for d in every]
+    live = LiveDetector(fps=15.0)
+    live.set_model(model, refractory_s=1e6)
+    out = []
+    for f in range(len(kp)):
+        out += live.update(f, {0: kp[f], 1: kp[f]}, "coco17")
+    out += live.flush()
+    for track in (0, 1):
+        labels = [d.label for d in out if d.track == track]
+        assert len(labels) == len(set(labels)) and labels
+
+
+def test_refractory_time_follows_the_frames_clock_and_restarts_when_it_goes_back(model, stream):
+    _, kp = stream
+    twice = np.concatenate([kp, kp])
+    live = LiveDetector(fps=15.0)
+    live.set_model(model, refractory_s=1e6)
+    out = []
+    for f in range(len(twice)):  # a file that loops: its time starts again at 0
+        out += live.update(f, {0: twice[f]}, "coco17", time=(f % len(kp)) / 15.0)
+    out += live.flush()
+    first = [d.label for d in out if d.emitted < len(kp)]
+    assert [d.label for d in out if d.emitted >= len(kp)] and len(first) == len(set(first))
+
+
+def test_per_gesture_minimum_probability(model, stream):
+    _, kp = stream
+    every = _run_live(model, kp)
+    label = every[0].label
+    strict = _run_live(model, kp, min_probabilities={label: 1.01})
+    assert [_key(d) for d in strict] == [_key(d) for d in every if d.label != label]
+    # a gesture's own minimum below the stream's lets it through while the others are held to it
+    loose = _run_live(model, kp, min_probability=1.01, min_probabilities={label: 0.0})
+    assert [_key(d) for d in loose] == [_key(d) for d in every if d.label == label]

@@ -28,13 +28,16 @@ from gesturelets.recognition.online import Detection, OnlineDetector
 from gesturelets.skeletons.joints import get_joint_set, joint_order, to_canonical
 from gesturelets.skeletons.sequence_file import SkeletonSequence
 
-__all__ = ["TRACK_TIMEOUT_FRAMES", "LiveDetector", "PoseMapping", "detect_sequence", "estimator_of",
+__all__ = ["TRACK_TIMEOUT_FRAMES", "DEFAULT_REFRACTORY_S", "LiveDetector", "PoseMapping", "detect_sequence", "estimator_of",
            "live_problem", "model_joint_set", "model_labels", "recording_reader", "stream_mapping"]
 
 log = logging.getLogger(__name__)
 
 #: a track not reported for this many frames is dropped (a gesture it had armed is emitted then)
 TRACK_TIMEOUT_FRAMES = 90
+#: the refractory time's default: off (every event is sent). Set per stream or source; the value
+#: worth shipping is to come from measurements on real recordings
+DEFAULT_REFRACTORY_S = 0.0
 
 
 def estimator_of(model: GestureModel | BagOfGesturelets) -> BagOfGesturelets:
@@ -117,11 +120,18 @@ class LiveDetector:
     events the old detector still held (armed, or widened past the frames it had seen) come out
     with the next update instead of being lost. ``warn`` receives what the stream's client should
     be told (each message once). Not thread-safe: one call at a time.
+
+    What is reported (:meth:`set_model`): the gestures in ``labels``, each event at least
+    ``min_probability`` likely (or its gesture's own minimum in ``min_probabilities``), and, with a
+    ``refractory_s`` above 0, no second event of one gesture for one person (track) within that
+    many seconds of the last one sent. Seconds are the frames' ``time`` given to :meth:`update`
+    (a clock that goes back, a looping file, starts the wait again), else ``frame_index / fps``.
     """
 
     def __init__(self, track_timeout: int = TRACK_TIMEOUT_FRAMES,
-                 warn: Callable[[str], None] | None = None) -> None:
+                 warn: Callable[[str], None] | None = None, fps: float = 30.0) -> None:
         self.track_timeout = int(track_timeout)
+        self.fps = float(fps)
         self._warn = warn if warn is not None else log.warning
         self._warned: set[str] = set()
         self.detector: OnlineDetector | None = None
@@ -129,21 +139,54 @@ class LiveDetector:
         self._mappings: dict[str, PoseMapping | None] = {}
         self._last_seen: dict[int, int] = {}
         self._carried: list[Detection] = []
+        self._min_p = 0.0                      # the minimum probability of gestures not in _min_per
+        self._min_per: dict[str, float] = {}   # gesture -> its own minimum
+        self._filter_p = False                 # some minimum lies above the detector's own
+        self.refractory_s = DEFAULT_REFRACTORY_S
+        self._last_sent: dict[tuple[int, str], float] = {}  # (track, label) -> time of its last event
+        self._now = 0.0
 
     def set_model(self, model: GestureModel | BagOfGesturelets | None, labels: list[str] | None = None,
-                  min_probability: float = 0.0) -> None:
+                  min_probability: float = 0.0, min_probabilities: Mapping[str, float] | None = None,
+                  refractory_s: float = DEFAULT_REFRACTORY_S) -> None:
         """Detect with ``model`` from the next update on (None, or ``labels`` empty: detect nothing);
-        ``labels`` restricts the gestures reported (ValueError for one the model does not know)."""
+        ``labels`` restricts the gestures reported (ValueError for one the model does not know);
+        ``min_probabilities`` (gesture -> minimum) overrides ``min_probability`` per gesture;
+        ``refractory_s`` (seconds, 0: off) per person and gesture."""
         if self.detector is not None:
             self._carried += self.detector.flush()
         self.detector = None
+        self._min_p = float(min_probability)
+        self._min_per = {str(k): float(v) for k, v in (min_probabilities or {}).items()}
+        self.refractory_s = max(0.0, float(refractory_s))
         if model is None or (labels is not None and not labels):
             return
         est = estimator_of(model)
-        self.detector = OnlineDetector(est, labels=labels, min_probability=min_probability)
+        # the detector drops what is below every minimum; the higher ones filter after it
+        floor = min([self._min_p, *self._min_per.values()])
+        self._filter_p = floor < max([self._min_p, *self._min_per.values()])
+        self.detector = OnlineDetector(est, labels=labels, min_probability=floor)
         self._target = model_joint_set(est)
         self._mappings.clear()
         self._last_seen.clear()
+
+    def _admit(self, found: list[Detection]) -> list[Detection]:
+        """The events that pass the per-gesture minimum probabilities and the refractory time."""
+        if not found or (not self._filter_p and not self.refractory_s):
+            return found
+        out = []
+        now, wait = self._now, self.refractory_s
+        for d in found:
+            if self._filter_p and d.probability < self._min_per.get(d.label, self._min_p):
+                continue
+            if wait:
+                key = (int(d.track), d.label)
+                last = self._last_sent.get(key)
+                if last is not None and 0.0 <= now - last < wait:
+                    continue
+                self._last_sent[key] = now
+            out.append(d)
+        return out
 
     def reset(self) -> None:
         """Forget every track (the tracker started again: its ids will be reused)."""
@@ -157,11 +200,17 @@ class LiveDetector:
         return self._mappings[joint_set]
 
     def update(self, frame_index: int, poses: Mapping[int, np.ndarray], joint_set: str,
-               ended: Iterable[int] = ()) -> list[Detection]:
+               ended: Iterable[int] = (), time: float | None = None) -> list[Detection]:
         """Feed one frame: ``poses`` maps track id -> ``(J, C)`` pose of ``joint_set``; ``ended``: tracks
-        the tracker reports gone. Returns the detections emitted now (those carried over a model
-        switch and those of dropped tracks first)."""
+        the tracker reports gone; ``time``: the frame's time in seconds (default ``frame_index / fps``).
+        Returns the detections emitted now (those carried over a model switch and those of dropped
+        tracks first)."""
         index = int(frame_index)
+        self._now = index / self.fps if time is None else float(time)
+        return self._admit(self._update(index, poses, joint_set, ended))
+
+    def _update(self, index: int, poses: Mapping[int, np.ndarray], joint_set: str,
+                ended: Iterable[int]) -> list[Detection]:
         seen = self._last_seen
         for t in poses:
             seen[int(t)] = index
@@ -200,13 +249,13 @@ class LiveDetector:
             self._last_seen.pop(int(t), None)
             if self.detector is not None:
                 out += self.detector.drop_track(int(t))
-        return out
+        return self._admit(out)
 
     def flush(self) -> list[Detection]:
         """End of stream: every track's last detections (and any carried over a model switch)."""
         out, self._carried = self._carried, []
         self._last_seen.clear()
-        return out + (self.detector.flush() if self.detector is not None else [])
+        return self._admit(out + (self.detector.flush() if self.detector is not None else []))
 
     def _warn_once(self, message: str) -> None:
         if message not in self._warned:
@@ -215,12 +264,13 @@ class LiveDetector:
 
 
 def detect_sequence(model: GestureModel | BagOfGesturelets, seq: SkeletonSequence, labels: list[str] | None = None,
-                    min_probability: float = 0.0) -> list[Detection]:
+                    min_probability: float = 0.0, min_probabilities: Mapping[str, float] | None = None,
+                    refractory_s: float = DEFAULT_REFRACTORY_S) -> list[Detection]:
     """Run the online detector frame by frame over every track of ``seq``, each track dropped at its
-    last frame (its gesture ends with it)."""
+    last frame (its gesture ends with it); seconds are frames over ``seq.fps``."""
     est, canonical = recording_reader(model, [seq.joint_set])
-    live = LiveDetector()
-    live.set_model(est, labels, min_probability)
+    live = LiveDetector(fps=seq.fps or 30.0)
+    live.set_model(est, labels, min_probability, min_probabilities, refractory_s)
     tracks = [(t.id, t.start, to_canonical(t.keypoints, seq.joint_set) if canonical else t.keypoints)
               for t in seq.tracks]
     last_frame: dict[int, list[int]] = {}
