@@ -105,3 +105,12 @@ def test_user_documentation_needs_nothing_outside_the_clone():
         assert "DESIGN.md" not in text, doc.name
         for ref in re.findall(r"`(docs/[\w.-]+\.md)`", text):
             assert (repo / ref).is_file(), (doc.name, ref)
+
+
+def test_every_service_setting_is_in_the_settings_table():
+    from gesturelets.app.settings import Settings
+
+    table = (REPO / "docs" / "service.md").read_text(encoding="utf-8")
+    missing = [f"GESTURE_{name.upper()}" for name in Settings.model_fields if f"GESTURE_{name.upper()}" not in table]
+    assert not missing, f"docs/service.md's settings table lacks {missing}"
+    assert "GESTURE_INTRA_OP_THREADS" in table  # read by inference/sessions.py itself

@@ -664,3 +664,105 @@ def test_a_stream_started_while_the_detector_compiles_sends_skeletons_then_detec
         events += proc._detect(f, people(f), "coco17", [])
     assert events, "no gesture detected after the warm-up"
     assert len(proc.warnings) == 1
+
+
+def test_a_source_stops_and_starts_again_with_its_viewer_connected(live_server):
+    """Stop halts the reading and processing (frames stop counting, no events), the viewer stays and
+    is told; start resumes it. The add-source gesture settings are the source's."""
+    with live_server.client() as http:
+        labels = next(m for m in http.get("/api/models").json() if m["active"])["labels"]
+        r = http.post("/api/sources", json={"kind": "file", "uri": str(CLIP), "loop": True, "gestures": labels[:2],
+                                            "min_probability": 0.4, "min_probabilities": {labels[0]: 0.8},
+                                            "refractory_s": 3.0})
+        assert r.status_code == 201, r.text
+        src = r.json()
+        assert (src["gestures"], src["min_probability"], src["min_probabilities"], src["refractory_s"]) == (
+            labels[:2], 0.4, {labels[0]: 0.8}, 3.0)
+        sid = src["id"]
+        try:
+            r = http.post("/api/sources", json={"kind": "file", "uri": str(CLIP), "min_probabilities": {"moonwalk": 0.5}})
+            assert r.status_code == 400 and "moonwalk" in r.json()["detail"]
+            with ws(live_server, f"/ws/sources/{sid}") as viewer:
+                ready = recv(viewer)
+                assert ready["type"] == "ready" and ready["refractory_s"] == 3.0
+                assert ready["min_probabilities"] == {labels[0]: 0.8}
+                recv_until(viewer, lambda m: m["type"] == "result")
+                r = http.post(f"/api/sources/{sid}/stop")
+                assert r.status_code == 200 and r.json()["state"] == "stopped"
+                recv_until(viewer, lambda m: m["type"] == "state" and m["state"] == "stopped")
+                frames = http.get(f"/api/sources/{sid}").json()["frames"]
+                time.sleep(1.0)
+                info = http.get(f"/api/sources/{sid}").json()
+                assert info["frames"] == frames and info["state"] == "stopped" and info["viewers"] == 1
+                assert active_streams(live_server, "source") == 0
+                r = http.post(f"/api/sources/{sid}/start")
+                assert r.status_code == 200 and r.json()["state"] in ("connecting", "running")
+                msg, _ = recv_until(viewer, lambda m: m["type"] == "result")
+                assert msg["source"] == sid
+                assert wait_for(lambda: http.get(f"/api/sources/{sid}").json()["frames"] > frames)
+            assert http.post("/api/sources/nope/stop").status_code == 404
+            assert http.post(f"/api/sources/{sid}/stop", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        finally:
+            http.delete(f"/api/sources/{sid}")
+
+
+def test_stream_refractory_time_and_per_gesture_minimum_in_hello(live_server):
+    with ws(live_server) as sock:
+        labels = hello(sock)["model"]["labels"]
+        ready = hello(sock, refractory_s=2.5, min_probabilities={labels[0]: 0.9})
+        assert ready["type"] == "ready" and ready["refractory_s"] == 2.5 and ready["min_probabilities"] == {labels[0]: 0.9}
+        sock.send(json.dumps({"type": "config", "min_probability": 0.3}))   # the others are kept
+        ready, _ = recv_until(sock, lambda m: m["type"] in ("ready", "error"))
+        assert ready["refractory_s"] == 2.5 and ready["min_probabilities"] == {labels[0]: 0.9}
+        for bad, why in (({"refractory_s": -1}, "refractory_s"), ({"min_probabilities": {labels[0]: 2}}, "between 0 and 1"),
+                         ({"min_probabilities": {"moonwalk": 0.5}}, "moonwalk")):
+            err = hello(sock, **bad)
+            assert err["type"] == "error" and why in err["message"], err
+
+
+def test_a_streams_refractory_time_holds_back_a_persons_repeated_gesture():
+    """The stream's config reaches its detector: the same gestures played twice in a row by one person
+    give no second event of a gesture within the refractory time, by the frames' own clock."""
+    from gesturelets.app.streaming.processor import FrameProcessor, GestureRef, StreamConfig
+    from gesturelets.inference.types import Person, TrackedPerson
+    from gesturelets.recognition.model_io import load_default_model
+
+    model = load_default_model()
+    _, track = _gesture_stream()
+    kp = np.asarray(track.keypoints, dtype=np.float32)
+    kp = np.concatenate([kp, kp])
+
+    class Service:
+        def gesture_model(self, model_id):
+            return GestureRef(model_id="m", name="default", model=model, version=1)
+
+    def events(refractory_s):
+        proc = FrameProcessor(Service(), StreamConfig(pose_model="movenet", refractory_s=refractory_s))
+        out = []
+        for f in range(len(kp)):
+            proc._ensure_detector()
+            person = TrackedPerson(track_id=0, person=Person(keypoints=kp[f], box=(0, 0, 1, 1), score=1.0))
+            out += proc._detect(f, [person], "coco17", [], 1000.0 + f / 15.0)
+        return out
+    every, held = events(0.0), events(1e6)
+    labels = [e["label"] for e in held]
+    assert len(held) < len(every) and len(labels) == len(set(labels)) and set(labels) == {e["label"] for e in every}
+
+
+def test_every_bad_binary_frame_gets_its_error_even_when_a_newer_frame_replaces_it(live_server, jpeg_frames):
+    with ws(live_server) as sock:
+        hello(sock)
+        # a burst: good frames keep the server busy, the bad ones between them would be replaced
+        # in the latest-frame slot before they were ever decoded
+        bad = {f"bad{i}": data for i, data in enumerate([b"", b"GIF89a" + b"\0" * 50, b"\x89PNG\r\n\x1a\n",
+                                                         b"\xff\xd8\xff\xe0\x00\x10JFIF cut off"])}
+        for i in range(3):
+            send_frame(sock, f"good{i}", jpeg_frames[i])
+            for frame_id, data in bad.items():
+                if frame_id.endswith(str(i)) or i == 2:
+                    send_frame(sock, f"{frame_id}-{i}", data)
+        send_frame(sock, "last", jpeg_frames[3])
+        msg, before = recv_until(sock, lambda m: m["type"] == "result" and m["frame_id"] == "last")
+        errors = {m["frame_id"] for m in before if m["type"] == "error"}
+        assert errors == {"bad0-0", "bad1-1", "bad2-2", "bad0-2", "bad1-2", "bad2-2", "bad3-2"}, before
+        assert all("JPEG or PNG" in m["message"] for m in before if m["type"] == "error")

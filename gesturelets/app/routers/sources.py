@@ -49,6 +49,27 @@ async def get_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
     return runner.info()
 
 
+@router.post("/api/sources/{source_id}/stop", response_model=SourceInfo, dependencies=[Auth],
+             responses=errors(401, 404), summary="Stop reading and processing the source (its viewers stay "
+                                                 "connected, told by a state message); start resumes it")
+async def stop_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
+    runner = service.sources.get(source_id)
+    if runner is None:
+        raise _not_found(source_id)
+    await runner.halt()
+    return runner.info()
+
+
+@router.post("/api/sources/{source_id}/start", response_model=SourceInfo, dependencies=[Auth],
+             responses=errors(401, 404), summary="Start a stopped source again (a file from its first frame)")
+async def start_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
+    runner = service.sources.get(source_id)
+    if runner is None:
+        raise _not_found(source_id)
+    await runner.resume()
+    return runner.info()
+
+
 @router.delete("/api/sources/{source_id}", status_code=status.HTTP_204_NO_CONTENT,
                dependencies=[Auth], responses=errors(401, 404))
 async def delete_source(source_id: str, service: StreamServiceDep) -> Response:

@@ -39,6 +39,21 @@ def jpeg_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def header_problem(data: bytes) -> str | None:
+    """What is wrong with a binary frame that a look at its header already tells (empty, neither a
+    JPEG with a frame header nor a PNG): checked when it arrives, so that it gets its error even when
+    a newer frame replaces it before it would have been decoded. None: it looks like an image."""
+    if not data:
+        return "empty binary frame: send a JPEG or PNG image"
+    if jpeg_size(data) is not None or (data.startswith(_PNG_SIGNATURE) and data[12:16] == b"IHDR"):
+        return None
+    return (f"the binary frame ({len(data)} bytes, starting {data[:4].hex()}) is not a JPEG or PNG image, or "
+            f"its header is cut off: send a complete JPEG or PNG")
+
+
 def decode_frame(data: bytes, target: tuple[int, int] | None = None) -> tuple[np.ndarray, tuple[int, int]]:
     """Decode a JPEG/PNG message into BGR; return (image, (original width, original height)).
 

@@ -31,6 +31,8 @@ class StreamConfig:
     model_id: str | None = None  # pinned gesture model; None = follow the active model
     gestures: list[str] | None = None
     min_probability: float = 0.0
+    min_probabilities: dict[str, float] | None = None  # per gesture, over min_probability
+    refractory_s: float = 0.0
 
 
 @dataclass
@@ -110,7 +112,9 @@ class FrameProcessor:
         """(Re)build the online detector if the config or the active model changed; True if it did."""
         ref = self.service.gesture_model(self._config.model_id)
         gestures = None if self._config.gestures is None else tuple(self._config.gestures)
-        key = (None if ref is None else (ref.model_id, ref.version), gestures, self._config.min_probability)
+        per = tuple(sorted((self._config.min_probabilities or {}).items()))
+        key = (None if ref is None else (ref.model_id, ref.version), gestures, self._config.min_probability, per,
+               self._config.refractory_s)
         if key == self._gesture_key:
             return False
         from gesturelets.recognition.live import model_labels
@@ -140,7 +144,8 @@ class FrameProcessor:
                                      f"{', '.join(sorted(set(labels) - known))}; detecting "
                                      f"{', '.join(kept) if kept else 'nothing'}")
             labels = kept
-        self.live.set_model(model, labels, self._config.min_probability)
+        self.live.set_model(model, labels, self._config.min_probability, self._config.min_probabilities,
+                            self._config.refractory_s)
         return changed
 
     def prepare(self) -> bool:
@@ -172,7 +177,9 @@ class FrameProcessor:
             joint_set = self.pose_model.joint_set
             tracker = self.tracker
         self.frame_index += 1
-        events = self._detect(index, people, joint_set, list(tracker.ended))
+        # the refractory time's clock: the frame's own time (the client's, a file's position), else arrival
+        events = self._detect(index, people, joint_set, list(tracker.ended),
+                              item.timestamp if item.timestamp is not None else item.received)
         done = time.perf_counter()
         result = {
             "type": "result",
@@ -217,6 +224,7 @@ class FrameProcessor:
         tracked = self._skeleton_tracker.update(people, index)
         return tracked, msg.width, msg.height, js.name
 
-    def _detect(self, index: int, people: list[TrackedPerson], joint_set: str, ended: list[int]) -> list[dict]:
+    def _detect(self, index: int, people: list[TrackedPerson], joint_set: str, ended: list[int],
+                time_s: float | None = None) -> list[dict]:
         poses = {int(tp.track_id): np.asarray(tp.person.keypoints, dtype=np.float32) for tp in people}
-        return [d.to_dict() for d in self.live.update(index, poses, joint_set, ended)]
+        return [d.to_dict() for d in self.live.update(index, poses, joint_set, ended, time=time_s)]

@@ -30,6 +30,19 @@ class HelloMessage(_Message):
     pose_model: str | None = Field(default=None, description="pose model name (default: the server's)")
     gestures: list[str] | None = Field(default=None, description="gestures of interest (default: all)")
     min_probability: float = Field(default=0.0, ge=0.0, le=1.0)
+    min_probabilities: dict[str, float] | None = Field(
+        default=None, description="a gesture's own minimum probability, over min_probability")
+    refractory_s: float = Field(default=0.0, ge=0.0, le=3600.0,
+                                description="no second event of one gesture for one person within this many "
+                                            "seconds (0: off)")
+
+    @field_validator("min_probabilities")
+    @classmethod
+    def _probabilities(cls, v: dict[str, float] | None) -> dict[str, float] | None:
+        for label, p in (v or {}).items():
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"min_probabilities[{label!r}]: {p} is not between 0 and 1")
+        return v
 
 
 class FrameHeader(_Message):

@@ -117,23 +117,28 @@ class StreamService:
             model_id = None
         gestures = hello.gestures if "gestures" in fields else (base.gestures if base else None)
         min_p = hello.min_probability if "min_probability" in fields else (base.min_probability if base else 0.0)
+        per_p = hello.min_probabilities if "min_probabilities" in fields else (base.min_probabilities if base else None)
+        refractory = hello.refractory_s if "refractory_s" in fields else (base.refractory_s if base else 0.0)
         try:
             ref = self.gesture_model(model_id)
         except LookupError as e:
             raise ValueError(str(e)) from None
-        if gestures is not None:
+        for what, named in (("gestures", gestures), ("min_probabilities", per_p)):
+            if named is None:
+                continue
             if ref is None:
-                raise ValueError("no gesture model is active: activate one (POST /api/models/{id}/activate) "
-                                 "before asking for gestures")
+                raise ValueError(f"no gesture model is active: activate one (POST /api/models/{{id}}/activate) "
+                                 f"before asking for {what}")
             from gesturelets.recognition.live import model_labels
             known = model_labels(ref.model)
-            unknown = [g for g in gestures if g not in known]
+            unknown = [g for g in named if g not in known]
             if unknown:
-                raise ValueError(f"unknown gesture(s) {', '.join(map(repr, unknown))}; model "
+                raise ValueError(f"{what}: unknown gesture(s) {', '.join(map(repr, unknown))}; model "
                                  f"{ref.model_id} knows: {', '.join(known)}")
         self.pose_model(pose)  # load now: a bad weights file is an error here, not at the first frame
         ignored = sorted(set(hello.model_extra or {}))
-        return StreamConfig(pose_model=pose, model_id=model_id, gestures=gestures, min_probability=min_p), ignored
+        return StreamConfig(pose_model=pose, model_id=model_id, gestures=gestures, min_probability=min_p,
+                            min_probabilities=per_p, refractory_s=refractory), ignored
 
     def describe(self, config: StreamConfig) -> dict:
         """The config part of a ``ready`` message (blocking-safe: models already loaded)."""
@@ -150,6 +155,8 @@ class StreamService:
                                                "follows_active": config.model_id is None},
             "gestures": config.gestures,
             "min_probability": config.min_probability,
+            "min_probabilities": config.min_probabilities,
+            "refractory_s": config.refractory_s,
         }
 
     # -- event log --------------------------------------------------------------------------------

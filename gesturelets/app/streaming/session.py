@@ -13,7 +13,7 @@ from pydantic import ValidationError
 
 from gesturelets.app import metrics
 from gesturelets.app.storage import dump_json
-from gesturelets.app.streaming.frames import FrameDecodeError
+from gesturelets.app.streaming.frames import FrameDecodeError, header_problem
 from gesturelets.app.streaming.processor import FrameProcessor, WorkItem
 from gesturelets.app.streaming.protocol import (CLOSE_UNAUTHORIZED, FrameHeader, HelloMessage, SkeletonsMessage,
                                                 validation_message)
@@ -145,10 +145,14 @@ class StreamSession:
         header, self._header = self._header, None
         index = self.received
         self.received += 1
+        frame_id = header.frame_id if header and header.frame_id is not None else index
+        problem = header_problem(data)
+        if problem is not None:  # now, not when processed: a newer frame may replace it in the slot
+            await self._error(problem, frame_id=frame_id)
+            return
         if not await self._ensure_configured():
             return
-        self.slot.put(WorkItem("image", header.frame_id if header and header.frame_id is not None else index,
-                               header.timestamp if header else None, time.perf_counter(), data))
+        self.slot.put(WorkItem("image", frame_id, header.timestamp if header else None, time.perf_counter(), data))
 
     async def _on_text(self, text: str) -> None:
         try:

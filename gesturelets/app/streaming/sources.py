@@ -53,8 +53,13 @@ class SourceCreate(BaseModel):
                                   "are undistorted before pose estimation")
     loop: bool = Field(default=False, description="files: start again at the end")
     pose_model: str | None = None
-    gestures: list[str] | None = None
-    min_probability: float = Field(default=0.0, ge=0.0, le=1.0)
+    gestures: list[str] | None = Field(default=None, description="gestures of interest (default: all)")
+    min_probability: float = Field(default=0.0, ge=0.0, le=1.0, description="events below are not sent")
+    min_probabilities: dict[str, float] | None = Field(
+        default=None, description="a gesture's own minimum probability, over min_probability")
+    refractory_s: float = Field(default=0.0, ge=0.0, le=3600.0,
+                                description="no second event of one gesture for one person within this many "
+                                            "seconds (0: off)")
 
 
 SourceState = Literal["connecting", "running", "retrying", "stopped", "failed"]
@@ -79,6 +84,10 @@ class SourceInfo(BaseModel):
     next_retry_s: float | None = Field(description="seconds until the next reconnection attempt")
     viewers: int
     model: str | None
+    gestures: list[str] | None = Field(None, description="gestures reported (null: all of the model's)")
+    min_probability: float = 0.0
+    min_probabilities: dict[str, float] | None = None
+    refractory_s: float = 0.0
     created_at: float
 
 
@@ -143,6 +152,7 @@ class SourceRunner:
         self.frames = 0
         self._times: deque[float] = deque(maxlen=60)
         self._stop = threading.Event()
+        self._started = False
         self.close_reason: str | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -150,15 +160,40 @@ class SourceRunner:
 
     # -- lifecycle --------------------------------------------------------------------------------
     def start(self) -> None:
+        """Start reading and processing (again, after :meth:`halt`: a file from its first frame); its
+        viewers stay connected across a halt and a start."""
+        if self._started:
+            return
+        self._started = True
         self._loop = asyncio.get_running_loop()
+        self._stop = threading.Event()  # each reader thread has its own: an old one never sees a new start
+        if self.slot.closed:
+            self.slot = LatestSlot(on_drop=lambda: metrics.FRAMES_DROPPED.labels(kind="source").inc())
+        self.state, self.error, self.retries, self.next_retry_at = "connecting", None, 0, None
         metrics.ACTIVE_STREAMS.labels(kind="source").inc()
         self._task = asyncio.create_task(self._process_loop(), name=f"source-{self.id}")
-        self._thread = threading.Thread(target=self._reader, name=f"source-{self.id}-reader", daemon=True)
+        self._thread = threading.Thread(target=self._reader, args=(self._stop,), name=f"source-{self.id}-reader",
+                                        daemon=True)
         self._thread.start()
+        if self.viewers:
+            self.broadcast([{"type": "state", "source": self.id, "state": self.state}])
 
-    async def stop(self, reason: str = "source deleted") -> None:
-        if self._stop.is_set():
+    @property
+    def reading(self) -> bool:
+        """Started, and its reader still going (a file without loop stops by itself at its end)."""
+        return self._started and self._thread is not None and self._thread.is_alive()
+
+    async def resume(self) -> None:
+        """:meth:`start` again, whether it was halted or stopped by itself (a file at its end)."""
+        if not self.reading:
+            await self.halt()
+            self.start()
+
+    async def halt(self) -> None:
+        """Stop reading and processing (no CPU, no events); viewers stay connected and are told."""
+        if not self._started:
             return
+        self._started = False
         self._stop.set()
         if self.state not in ("failed",):
             self.state = "stopped"
@@ -167,6 +202,12 @@ class SourceRunner:
             self._task.cancel()
             await asyncio.gather(self._task, return_exceptions=True)
         metrics.ACTIVE_STREAMS.labels(kind="source").dec()
+        if self.viewers:
+            self.broadcast([{"type": "state", "source": self.id, "state": self.state}])
+
+    async def stop(self, reason: str = "source deleted") -> None:
+        """Halt for good and close the viewers (close code 1001 with ``reason``)."""
+        await self.halt()
         self.close_reason = reason
         for viewer in list(self.viewers):
             viewer.slot.close()  # its sender closes the socket (one writer per socket)
@@ -176,6 +217,7 @@ class SourceRunner:
         times = [t for t in self._times if now - t < 5.0]
         fps = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 and times[-1] > times[0] else 0.0
         ref = self.processor.gesture
+        config = self.processor.config
         return SourceInfo(
             id=self.id, name=self.name, kind=self.spec.kind, uri=_redact(self.spec.uri), loop=self.spec.loop,
             fisheye=self.spec.fisheye is not None, state=self.state, error=self.error, fps=round(fps, 2),
@@ -183,21 +225,23 @@ class SourceRunner:
             dropped=self.slot.dropped, retries=self.retries,
             next_retry_s=(None if self.next_retry_at is None or self.state != "retrying"
                           else round(max(0.0, self.next_retry_at - now), 2)),
-            viewers=len(self.viewers), model=ref.model_id if ref else None, created_at=self.created_at)
+            viewers=len(self.viewers), model=ref.model_id if ref else None, gestures=config.gestures,
+            min_probability=config.min_probability, min_probabilities=config.min_probabilities,
+            refractory_s=config.refractory_s, created_at=self.created_at)
 
     # -- reader thread ----------------------------------------------------------------------------
     def _open_spec(self) -> int | str:
         return int(self.spec.uri) if self.spec.kind == "webcam" else self.spec.uri
 
-    def _hand_over(self, item: WorkItem) -> bool:
+    def _hand_over(self, item: WorkItem, stop: threading.Event) -> bool:
         try:
             self._loop.call_soon_threadsafe(self.slot.put, item)
             return True
         except RuntimeError:  # loop closed: the app is gone
-            self._stop.set()
+            stop.set()
             return False
 
-    def _wait_retry(self, error: BaseException | str) -> bool:
+    def _wait_retry(self, error: BaseException | str, stop: threading.Event) -> bool:
         """Record a failure and sleep the backoff; False if the source should give up now."""
         self.error = str(error) or type(error).__name__
         if self.spec.kind == "file" and self.retries >= 3:  # a file gets a few tries, then fails
@@ -208,17 +252,17 @@ class SourceRunner:
         self.state = "retrying"
         self.next_retry_at = time.monotonic() + delay
         log.warning("source %s (%s): %s; retry %d in %.1f s", self.id, self.name, self.error, self.retries, delay)
-        return not self._stop.wait(delay)
+        return not stop.wait(delay)
 
-    def _reader(self) -> None:
+    def _reader(self, stop: threading.Event) -> None:
         from gesturelets.inference.sources import open_source
 
-        while not self._stop.is_set():
+        while not stop.is_set():
             self.state = "connecting"
             try:
                 source = open_source(self._open_spec(), resize=self.resize)
             except Exception as e:  # noqa: BLE001 - SourceError, or the capture backend's own
-                if not self._wait_retry(e):
+                if not self._wait_retry(e, stop):
                     return
                 continue
             ended_normally = False
@@ -231,11 +275,11 @@ class SourceRunner:
                     t0 = time.monotonic()
                     n = 0
                     for frame in source:
-                        if self._stop.is_set():
+                        if stop.is_set():
                             return
                         if pace:
                             delay = t0 + n * period - time.monotonic()
-                            if delay > 0 and self._stop.wait(delay):
+                            if delay > 0 and stop.wait(delay):
                                 return
                             elif delay < -1.0:  # far behind (slow disk): do not burst to catch up
                                 t0 = time.monotonic() - n * period
@@ -251,11 +295,11 @@ class SourceRunner:
                         self.next_retry_at = None
                         ts = getattr(frame, "timestamp", None)
                         if not self._hand_over(WorkItem("decoded", int(frame.index), ts, time.perf_counter(),
-                                                        image, scale)):
+                                                        image, scale), stop):
                             return
                     ended_normally = True
             except Exception as e:  # noqa: BLE001 - a camera that fails mid-stream
-                if self._stop.is_set() or not self._wait_retry(e):
+                if stop.is_set() or not self._wait_retry(e, stop):
                     return
                 continue
             if ended_normally:
@@ -267,7 +311,7 @@ class SourceRunner:
                         self.error = "the file has no frames"
                     return
                 # a camera or a network stream that ends is a failure: reconnect
-                if not self._wait_retry("the stream ended"):
+                if not self._wait_retry("the stream ended", stop):
                     return
 
     # -- processing task --------------------------------------------------------------------------
@@ -406,7 +450,8 @@ class SourceManager:
             from gesturelets.inference.fisheye import Undistorter
             undistorter = Undistorter(spec.fisheye)
         hello = HelloMessage(pose_model=spec.pose_model, gestures=spec.gestures,
-                             min_probability=spec.min_probability)
+                             min_probability=spec.min_probability, min_probabilities=spec.min_probabilities,
+                             refractory_s=spec.refractory_s)
         loop = asyncio.get_running_loop()
         config, _ = await loop.run_in_executor(self.service.pool, self.service.resolve_config, hello, None)
         # resize early (the undistorter scales its calibration to whatever size it is given)
