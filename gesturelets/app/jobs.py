@@ -221,7 +221,7 @@ class JobManager:
             run.cancel, run.process = cancel, proc
             if run.cancel_requested:
                 cancel.set()
-        job = self.storage.update_job(spec.job_id, state="running", message="starting worker", progress=0.0)
+        job = self.storage.update_job(spec.job_id, state="running", message="starting a worker process", progress=0.0)
         self._publish(job)
         proc.start()
         child.close()

@@ -41,6 +41,8 @@ class Info(BaseModel):
     version: str
     auth_required: bool
     pose_model: str
+    live_joint_set: str = Field(description="the joint set of the live pose model's skeletons (what a model "
+                                            "must read to run on the camera)")
     active_model_id: str | None
     active_model_name: str | None
     max_upload_bytes: int

@@ -31,7 +31,10 @@ def info(request: Request, settings: SettingsDep, active: ActiveModelDep) -> Inf
     except PackageNotFoundError:
         ver = "0"
     cur = active.current
+    from gesturelets.inference.models import pose_joint_set
+
     return Info(version=ver, auth_required=settings.auth_required, pose_model=settings.pose_model,
+                live_joint_set=pose_joint_set(settings.pose_model),
                 active_model_id=cur.model_id if cur else None, active_model_name=cur.name if cur else None,
                 max_upload_bytes=settings.max_upload_bytes, video_extensions=list(VIDEO_EXTENSIONS),
                 skeleton_formats=SKELETON_FORMATS, default_labels=DEFAULT_LABELS,
