@@ -39,8 +39,10 @@ export function describeDetail(detail) {
   return String(detail);
 }
 
-function statusHint(status) {
-  if (status === 401 || status === 403) return " — check the API token in the header";
+// A 401 is the token; a 403 is the token only when the server says so (an import path outside the
+// server's folders is a 403 too, and the token is not what to fix there).
+function statusHint(status, message = "") {
+  if (status === 401 || (status === 403 && /token/i.test(message))) return " — check the API token in the header";
   return "";
 }
 
@@ -59,7 +61,7 @@ async function errorFrom(resp) {
     detail = JSON.parse(text).detail;
   } catch { /* not JSON */ }
   const msg = describeDetail(detail) || text.slice(0, 200) || resp.statusText || "request failed";
-  return new ApiError(resp.status, `${msg} (HTTP ${resp.status})${statusHint(resp.status)}`, detail);
+  return new ApiError(resp.status, `${msg} (HTTP ${resp.status})${statusHint(resp.status, msg)}`, detail);
 }
 
 export async function api(method, path, body, { signal, raw = false } = {}) {
@@ -111,7 +113,7 @@ export function uploadFile(path, file, { field = "file", onProgress, signal } = 
       if (xhr.status >= 200 && xhr.status < 300) resolve(data);
       else {
         const msg = describeDetail(data && data.detail) || xhr.statusText || "upload failed";
-        reject(new ApiError(xhr.status, `${msg} (HTTP ${xhr.status})${statusHint(xhr.status)}`, data && data.detail));
+        reject(new ApiError(xhr.status, `${msg} (HTTP ${xhr.status})${statusHint(xhr.status, msg)}`, data && data.detail));
       }
     };
     xhr.onerror = () => reject(new ApiError(0, "upload failed: cannot reach the server"));

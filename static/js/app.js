@@ -3,6 +3,7 @@ import { get, getToken, setToken } from "./api.js";
 import { h } from "./ui.js";
 
 const PAGES = {
+  start: () => import("./pages/start.js"),
   live: () => import("./pages/live.js"),
   clips: () => import("./pages/clips.js"),
   label: () => import("./pages/labelling.js"),
@@ -18,9 +19,9 @@ let currentPage = null;
 let routeSeq = 0;
 
 function parseHash() {
-  const parts = (location.hash.replace(/^#\/?/, "") || "live").split("/").filter(Boolean).map(decodeURIComponent);
+  const parts = (location.hash.replace(/^#\/?/, "") || "start").split("/").filter(Boolean).map(decodeURIComponent);
   const [page, ...params] = parts;
-  return { page: PAGES[page] ? page : "live", params };
+  return { page: PAGES[page] ? page : "start", params };
 }
 
 async function route() {

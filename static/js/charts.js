@@ -115,7 +115,7 @@ export function compareBars(container, evs, names, charts) {
   const colours = ["#2f6fed", "#f59e0b"];
   const row = h("div", { class: "grid cols-2" });
   for (const [k, title] of metrics) {
-    const canvas = h("canvas", { role: "img", "aria-label": `compare ${k}` });
+    const canvas = h("canvas", { role: "img", "aria-label": `compare ${k}`, dataset: { classes: JSON.stringify(labels) } });
     row.append(h("div", {}, h("div", { class: "small", style: { fontWeight: 600 } }, title), h("div", { class: "chart-box" }, canvas)));
     if (!Chart) continue;
     charts.push(new Chart(canvas, {
@@ -124,7 +124,9 @@ export function compareBars(container, evs, names, charts) {
         labels,
         datasets: pcs.map((p, i) => ({ label: names[i], backgroundColor: colours[i], data: labels.map((l) => (p[l] && Number.isFinite(Number(p[l][k])) ? Number(p[l][k]) * 100 : null)) })),
       },
-      options: { responsive: true, maintainAspectRatio: false, scales: { y: { min: 0, max: 100, ticks: { callback: (v) => `${v} %` } } },
+      // every class name under its bars (Chart.js skips every other one when they do not fit flat)
+      options: { responsive: true, maintainAspectRatio: false, scales: { x: { ticks: { autoSkip: false, maxRotation: 60, minRotation: 0 } },
+        y: { min: 0, max: 100, ticks: { callback: (v) => `${v} %` } } },
         plugins: { legend: { position: "bottom", labels: { boxWidth: 12 } } } },
     }));
   }

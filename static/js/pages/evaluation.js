@@ -76,6 +76,12 @@ function intervalsTable(iv, protocol) {
 export function renderResult(ev, charts, { compact = false } = {}) {
   const r = ev.result || {};
   const box = h("div", { class: "stack eval-result", dataset: { evaluation: ev.id } });
+  // what makes the numbers mean less than they seem: labels the model does not know, another skeleton source
+  if ((r.warnings || []).length) {
+    box.append(h("div", { class: "msg warn eval-warnings", "data-testid": "eval-warnings" },
+      h("b", {}, r.shared_labels ? `Scored on ${r.shared_labels.join(", ")} only. ` : "Read this first. "),
+      h("ul", {}, r.warnings.map((w) => h("li", {}, w)))));
+  }
   const kpis = h("div", { class: "kpis" });
   if (typeof r.accuracy === "number") kpis.append(h("div", { class: "kpi" }, h("div", { class: "v" }, `${fmtPct(r.accuracy)} %`), h("div", { class: "k" }, "accuracy")));
   for (const k of ["balanced_accuracy", "macro_f1", "streams", "repeats", "n_test", "examples"]) {
@@ -114,7 +120,9 @@ export function renderResult(ev, charts, { compact = false } = {}) {
 }
 
 export async function mount(root, params) {
-  const preModel = params[0] || null;
+  // #/evaluation/ID: ID an evaluation (its result is shown) or a model (preselected for a new run)
+  const wanted = params[0] || null;
+  let preModel = null;
   let charts = [];
   let stopJobs = [];
   let stopped = false;
@@ -186,7 +194,8 @@ export async function mount(root, params) {
           h("div", { class: "line1" }, h("b", {}, nameOf(models, ev.model_id)), h("span", { class: "badge" }, ev.protocol), badge(ev.state),
             ev.state === "running" ? h("span", { class: "small muted" }, `${Math.round((ev.progress || 0) * 100)} %`) : null),
           h("div", { class: "small muted" }, `${nameOf(datasets, ev.dataset_id)} · ${fmtDate(ev.created_at)}`,
-            ev.state === "failed" ? h("span", { style: { color: "var(--bad)" } }, ` · ${ev.error || "failed"}`) : headline(ev) ? ` · ${headline(ev)}` : ""))));
+            ev.state === "failed" ? h("span", { style: { color: "var(--bad)" } }, ` · ${ev.error || "failed"}`) : headline(ev) ? ` · ${headline(ev)}` : "",
+            (ev.result?.warnings || []).length ? h("span", { class: "warn-tag", title: ev.result.warnings.join("\n") }, " · ⚠ see warnings") : null))));
     }
     compareBtn.disabled = compareIds.length !== 2;
   };
@@ -194,6 +203,8 @@ export async function mount(root, params) {
 
   const showOne = async (id) => {
     current = id;
+    // the address names the result shown: a link to it opens it
+    if (location.hash !== `#/evaluation/${encodeURIComponent(id)}`) history.replaceState(null, "", `#/evaluation/${encodeURIComponent(id)}`);
     for (const tr of listBody.querySelectorAll("tr[data-evaluation]")) tr.classList.toggle("selected", tr.dataset.evaluation === id);
     destroyCharts();
     clear(view);
@@ -204,7 +215,8 @@ export async function mount(root, params) {
       if (stopped || current !== id) return;
       clear(view);
       view.append(h("div", { class: "row" }, h("h2", { style: { margin: 0 } }, `${nameOf(models, ev.model_id)} on ${nameOf(datasets, ev.dataset_id)}`), badge(ev.protocol), badge(ev.state),
-        h("span", { class: "spacer" }), h("span", { class: "small muted" }, `${ev.id}${ev.params && ev.params.repeats ? ` · ${ev.params.repeats} repeats` : ""}`)));
+        h("span", { class: "spacer" }), h("a", { class: "small", href: `#/evaluation/${encodeURIComponent(ev.id)}`, title: "a link to this result" },
+          `${ev.id}${ev.params && ev.params.repeats ? ` · ${ev.params.repeats} repeats` : ""}`)));
       if (ev.state === "failed") view.append(h("div", { class: "msg error" }, ev.error || "evaluation failed"));
       else if (!FINISHED.has(ev.state)) view.append(h("div", { class: "muted" }, "Still running…"));
       else view.append(renderResult(ev, charts));
@@ -288,9 +300,11 @@ export async function mount(root, params) {
     view));
   view.append(h("h2", {}, "Results"), h("p", { class: "muted" }, "Run an evaluation or pick one from the list. Tick two to compare them side by side."));
 
+  const isEvaluation = wanted && (await get("/api/evaluations").then((d) => asList(d, "evaluations").some((e) => String(e.id) === wanted)).catch(() => false));
+  if (wanted && !isEvaluation) preModel = wanted;
   await loadAll();
   await loadEvaluations();
-  const firstDone = evaluations.find((e) => e.state === "succeeded");
+  const firstDone = isEvaluation ? evaluations.find((e) => String(e.id) === wanted) : evaluations.find((e) => e.state === "succeeded");
   if (firstDone) showOne(firstDone.id);
   for (const ev of evaluations) if (!FINISHED.has(ev.state) && ev.job_id) followJob({ id: ev.job_id }, ev.id, ev.protocol);
   return () => { stopped = true; destroyCharts(); for (const s of stopJobs) s(); };
