@@ -1,4 +1,5 @@
-// Models: list, activate, export (zip), import, delete.
+// Models: list (labels, joint set, what each was trained on, whether it can run on the camera),
+// activate, export (zip), import, delete.
 import { asList, del, download, get, post, uploadFile } from "../api.js";
 import { badge, clear, errorSlot, fmtDate, fmtNum, h, progressBar, toast } from "../ui.js";
 
@@ -14,6 +15,14 @@ export async function mount(root) {
   const detail = h("div", { class: "panel model-detail" }, h("h2", {}, "Details"), h("p", { class: "muted" }, "Pick a model to see its parameters and training summary."));
   let models = [];
   let selected = null;
+
+  // what a model was trained on, in a line: clips, examples, per label
+  const trainedOn = (m) => {
+    const t = m.summary || {};
+    if (!t.examples) return m.origin === "default" ? "the shipped model: synthetic data only" : "";
+    const per = t.per_label ? Object.entries(t.per_label).map(([l, n]) => `${l} ${n}`).join(", ") : "";
+    return `${t.sequences ?? "?"} clips, ${t.examples} examples${per ? ` (${per})` : ""}`;
+  };
 
   const summaryLine = (m) => {
     const parts = [];
@@ -36,7 +45,11 @@ export async function mount(root) {
     clear(detail);
     detail.append(h("div", { class: "row" }, h("h2", { style: { margin: 0 } }, m.name || m.id), m.active ? badge("active") : null, badge(m.origin || "model")),
       h("div", { class: "small muted", style: { margin: "4px 0 10px" } }, `${m.id} · ${m.joint_set || ""} · ${fmtDate(m.created_at)}`),
+      m.live_problem ? h("div", { class: "msg warn", "data-testid": "live-problem" }, `Cannot run on the camera: ${m.live_problem}.`) : null,
       h("h3", {}, "Labels"), h("div", {}, (m.labels || []).join(", ") || "—"),
+      h("h3", {}, "Trained on"), h("div", { class: "small" }, trainedOn(m) || "—", m.dataset_id ? ` · dataset ${m.dataset_id}` : ""),
+      (m.summary?.warnings || []).length ? h("div", { class: "msg warn small" }, h("b", {}, "Training warnings:"),
+        h("ul", {}, m.summary.warnings.map((w) => h("li", {}, w)))) : null,
       h("h3", {}, "Parameters"), kv(m.params),
       h("h3", {}, "Training summary"), kv(m.summary),
       Object.keys(m.metrics || {}).length ? [h("h3", {}, "Metrics"), kv(m.metrics)] : null,
@@ -49,14 +62,23 @@ export async function mount(root) {
       listErr.clear();
     } catch (e) { listErr.show(e); return; }
     clear(body);
-    if (!models.length) body.append(h("tr", {}, h("td", { colspan: 5, class: "muted" }, "No models.")));
+    if (!models.length) body.append(h("tr", {}, h("td", { colspan: 6, class: "muted" }, "No models.")));
     for (const m of models) {
       const rowErr = errorSlot();
-      const act = h("button", { class: "btn sm", disabled: m.active, title: "Live streams switch to it at their next frame", onclick: async (e) => {
-        e.stopPropagation();
-        try { await post(`/api/models/${encodeURIComponent(m.id)}/activate`); toast(`${m.name} is now active`, "ok"); window.dispatchEvent(new CustomEvent("model-changed")); load(); }
-        catch (err) { rowErr.show(err); }
-      } }, m.active ? "Active" : "Activate");
+      const activate = async (force) => {
+        try {
+          await post(`/api/models/${encodeURIComponent(m.id)}/activate${force ? "?force=true" : ""}`);
+          toast(`${m.name} is now active`, "ok"); window.dispatchEvent(new CustomEvent("model-changed")); load();
+        } catch (err) {
+          rowErr.show(err);
+          if (err.status === 409 && m.live_problem && !force) {
+            rowErr.append(h("div", { class: "row", style: { marginTop: "6px" } }, h("button", { class: "btn sm danger", onclick: (ev) => { ev.stopPropagation(); activate(true); } },
+              "Activate anyway"), h("span", { class: "small" }, "for a client that sends its own skeletons of these joints")));
+          }
+        }
+      };
+      const act = h("button", { class: "btn sm", disabled: m.active, title: m.live_problem ? `cannot run on the camera: ${m.live_problem}` : "Live streams switch to it at their next frame",
+        onclick: (e) => { e.stopPropagation(); activate(false); } }, m.active ? "Active" : "Activate");
       const exp = h("button", { class: "btn sm", onclick: async (e) => {
         e.stopPropagation();
         try { await download(`/api/models/${encodeURIComponent(m.id)}/export`, `${(m.name || m.id).replace(/[^\w.-]+/g, "_")}.zip`); }
@@ -69,8 +91,10 @@ export async function mount(root) {
         catch (err) { rowErr.show(err); }
       } }, "Delete");
       body.append(h("tr", { class: `clickable${selected === m.id ? " selected" : ""}${m.active ? " is-active" : ""}`, dataset: { model: m.id }, onclick: () => showDetail(m) },
-        h("td", {}, h("div", { class: "clip-name" }, m.name || m.id, m.active ? h("span", { class: "active-tag" }, "  ● active") : null), h("div", { class: "small muted" }, summaryLine(m))),
+        h("td", {}, h("div", { class: "clip-name" }, m.name || m.id, m.active ? h("span", { class: "active-tag" }, "  ● active") : null), h("div", { class: "small muted" }, summaryLine(m)),
+          h("div", { class: "small muted", "data-testid": "trained-on" }, trainedOn(m))),
         h("td", { class: "small" }, (m.labels || []).join(", ")),
+        h("td", { class: "small" }, m.joint_set || "", m.live_problem ? h("div", { class: "badge state-failed", title: m.live_problem }, "not live") : null),
         h("td", {}, badge(m.origin || "")),
         h("td", { class: "small muted" }, fmtDate(m.created_at)),
         h("td", {}, h("div", { class: "row nowrap" }, act, exp, rm), rowErr)));
@@ -100,7 +124,7 @@ export async function mount(root) {
         h("button", { class: "btn", onclick: () => importInput.click() }, "Import .zip…"), importInput, h("button", { class: "btn", onclick: load }, "Refresh")),
       importBar, importErr, listErr,
       h("div", { class: "table-wrap", style: { marginTop: "8px" } }, h("table", {},
-        h("thead", {}, h("tr", {}, h("th", {}, "model"), h("th", {}, "labels"), h("th", {}, "origin"), h("th", {}, "created"), h("th", {}, ""))), body))),
+        h("thead", {}, h("tr", {}, h("th", {}, "model"), h("th", {}, "labels"), h("th", {}, "joints"), h("th", {}, "origin"), h("th", {}, "created"), h("th", {}, ""))), body))),
     detail));
   await load();
   return null;
