@@ -86,7 +86,8 @@ export class Player {
 
   #updateCounter() {
     const secs = this.frame / this.fps;
-    this.counter.textContent = `${this.frame + 1} / ${this.frames}  ${secs.toFixed(2)} s`;
+    // frames count from 0, as the timeline, the segments and the API do
+    this.counter.textContent = `frame ${this.frame} of 0–${this.frames - 1}  ${secs.toFixed(2)} s`;
     if (document.activeElement !== this.scrub) this.scrub.value = String(this.frame);
     this.root?.classList.toggle("is-playing", this.playing);
     if (this.playBtn) { this.playBtn.replaceChildren(icon(this.playing ? "pause" : "play")); this.playBtn.setAttribute("aria-label", this.playing ? "pause" : "play"); }

@@ -1,6 +1,9 @@
 // Labelling: the clip player with a timeline under it, one lane per track. Drag on a lane to create
-// a segment, drag its edges to adjust, drag its body to move it; keyboard shortcuts; autosave.
+// a segment, drag its edges to adjust, drag its body to move it; keyboard shortcuts; undo / redo;
+// autosave. Frames count from 0 everywhere here, and a segment shows as its first and last frame
+// (the API's `end` is the frame after the last).
 import { asList, get, getToken, put } from "../api.js";
+import { clipPicker } from "../clippicker.js";
 import { Player } from "../player.js";
 import { clear, debounce, errorSlot, h, labelColour, toast, trackColour, VOCABULARY } from "../ui.js";
 import { loadClipData, videoUrl } from "./clips.js";
@@ -9,6 +12,18 @@ export const title = "Labelling";
 
 const DRAFT_KEY = (id) => `gesturelets.labels.draft.${id}`;
 const LAST_CLIP_KEY = "gesturelets.labels.lastClip";
+// labels typed by the user: kept in this browser as buttons with the hotkeys after the defaults'
+const CUSTOM_KEY = "gesturelets.labels.custom";
+const MAX_HOTKEYS = 9;
+function customLabels() {
+  try { return (JSON.parse(localStorage.getItem(CUSTOM_KEY) || "[]") || []).filter((l) => typeof l === "string" && l.trim()); } catch { return []; }
+}
+function keepCustomLabel(label) {
+  if (VOCABULARY.includes(label)) return;
+  const list = customLabels().filter((l) => l !== label);
+  list.push(label);
+  try { localStorage.setItem(CUSTOM_KEY, JSON.stringify(list.slice(-24))); } catch { /* full */ }
+}
 let uidCounter = 1;
 
 function norm(segments) {
@@ -19,20 +34,22 @@ const same = (a, b) => JSON.stringify(norm(a)) === JSON.stringify(norm(b));
 
 async function chooser(root) {
   const err = errorSlot();
-  const list = h("div", { class: "stack" });
-  root.append(h("div", { class: "panel" }, h("h2", {}, "Pick a clip to label"), err, list));
+  const box = h("div", { class: "stack" });
+  root.append(h("div", { class: "panel", style: { maxWidth: "720px" } }, h("h2", {}, "Pick a clip to label"), err, box));
   try {
     const clips = asList(await get("/api/clips"), "clips");
     const ready = clips.filter((c) => c.state === "ready");
     if (!ready.length) {
-      list.append(h("p", { class: "muted" }, "No clip is ready yet. ", h("a", { href: "#/clips" }, "Upload one on the Clips page"), "."));
+      box.append(h("p", { class: "muted" }, "No clip is ready yet. ", h("a", { href: "#/clips" }, "Upload one on the Clips page"), "."));
+      return;
     }
-    const last = localStorage.getItem(LAST_CLIP_KEY);
-    for (const c of ready) {
-      list.append(h("a", { class: "btn", style: { display: "block", textAlign: "left" }, href: `#/label/${c.id}` },
-        h("b", {}, c.name || `clip ${c.id}`), String(c.id) === last ? "  (last labelled)" : "",
-        h("span", { class: "muted small" }, `  ${c.frames ?? "?"} frames · ${Array.isArray(c.tracks) ? c.tracks.length : "?"} tracks`)));
-    }
+    const last = ready.find((c) => String(c.id) === localStorage.getItem(LAST_CLIP_KEY));
+    const unlabelled = ready.filter((c) => !c.segments);
+    box.append(h("div", { class: "small muted" }, `${ready.length} ready clips, ${unlabelled.length} without labels.`),
+      clipPicker(ready, { onPick: (c) => { location.hash = `#/label/${encodeURIComponent(c.id)}`; } }),
+      h("div", { class: "row" },
+        last ? h("a", { class: "btn", href: `#/label/${encodeURIComponent(last.id)}` }, `Continue with ${last.name || last.id}`) : null,
+        unlabelled.length ? h("a", { class: "btn primary", href: `#/label/${encodeURIComponent(unlabelled[0].id)}` }, `First unlabelled: ${unlabelled[0].name || unlabelled[0].id}`) : null));
   } catch (e) { err.show(e); }
 }
 
@@ -60,6 +77,8 @@ export async function mount(root, params) {
   let segments = serverSegs.map((s) => ({ ...s, uid: uidCounter++ }));
   let selected = null; // uid
   let currentLabel = VOCABULARY[0];
+  // the label buttons: the defaults, then the user's own (hotkeys 1-9 in this order)
+  const buttonLabels = () => [...new Set([...VOCABULARY, ...customLabels(), ...segments.map((x) => x.label)])];
   let markStart = null;
   const trackIds = (clip.tracks && clip.tracks.length ? clip.tracks.map((t) => t.id) : (seq.tracks || []).map((t) => t.id));
   const trackRange = {};
@@ -115,7 +134,34 @@ export async function mount(root, params) {
     if (dirty) save();
   };
   const autosave = debounce(save, 400);
+  // undo / redo: every change is one step (a drag is one change, made when it ends)
+  const snapshot = () => segments.map((x) => ({ ...x }));
+  let committed = snapshot();
+  const undoStack = [];
+  const redoStack = [];
+  const restore = (from, to) => {
+    if (!from.length) return;
+    to.push(snapshot());
+    segments = from.pop();
+    committed = snapshot();
+    selected = segOf(selected) ? selected : null;
+    persist();
+  };
+  const undo = () => restore(undoStack, redoStack);
+  const redo = () => restore(redoStack, undoStack);
+  const persist = () => {
+    try { localStorage.setItem(DRAFT_KEY(clip.id), JSON.stringify({ segments: norm(segments), at: Date.now() })); } catch { /* full */ }
+    setSave("saving", "saving…");
+    autosave();
+    render();
+  };
   const changed = () => {
+    if (!same(committed, segments)) {
+      undoStack.push(committed);
+      if (undoStack.length > 200) undoStack.shift();
+      redoStack.length = 0;
+      committed = snapshot();
+    }
     try { localStorage.setItem(DRAFT_KEY(clip.id), JSON.stringify({ segments: norm(segments), at: Date.now() })); } catch { /* full */ }
     setSave("saving", "saving…");
     autosave();
@@ -134,6 +180,7 @@ export async function mount(root, params) {
     const draft = JSON.parse(localStorage.getItem(DRAFT_KEY(clip.id)) || "null");
     if (draft && Array.isArray(draft.segments) && !same(draft.segments, serverSegs)) {
       segments = draft.segments.map((s) => ({ ...s, uid: uidCounter++ }));
+      committed = snapshot();
       saveErr.show(new Error("Restored label changes from this browser that had not reached the server; saving them now."), "info");
       setTimeout(() => { if (saveErr.classList.contains("info")) saveErr.clear(); }, 10000);
       setTimeout(save, 0);
@@ -179,6 +226,7 @@ export async function mount(root, params) {
   const setLabel = (label) => {
     label = String(label).trim();
     if (!label) return;
+    keepCustomLabel(label);
     currentLabel = label;
     const s = segOf(selected);
     if (s && s.label !== label) { s.label = label; changed(); } else render();
@@ -203,6 +251,8 @@ export async function mount(root, params) {
   const selInfo = h("div", { class: "small" });
   const deleteBtn = h("button", { class: "btn danger", onclick: () => removeSelected() }, "Delete segment");
   // the keyboard's [ and ] as buttons, for touch screens (the Pepper tablet)
+  const undoBtn = h("button", { class: "btn", title: "undo (Ctrl+Z)", onclick: () => undo() }, "↶ Undo");
+  const redoBtn = h("button", { class: "btn", title: "redo (Ctrl+Shift+Z or Ctrl+Y)", onclick: () => redo() }, "↷ Redo");
   const startBtn = h("button", { class: "btn", title: "start at the current frame ([)" }, "[ start here");
   const endBtn = h("button", { class: "btn", title: "end at the current frame (])" }, "end here ]");
   const segTbody = h("tbody");
@@ -214,15 +264,15 @@ export async function mount(root, params) {
   });
   labelInput.addEventListener("change", () => { if (labelInput.value.trim()) { setLabel(labelInput.value); labelInput.value = ""; } });
 
-  const clipSelect = h("select", { "aria-label": "clip", onchange: () => { location.hash = `#/label/${clipSelect.value}`; } },
-    h("option", { value: clip.id }, clip.name || `clip ${clip.id}`));
+  const pickerSlot = h("div", { class: "picker-slot" }, h("span", { class: "muted" }, clip.name || `clip ${clip.id}`));
   get("/api/clips").then((d) => {
-    for (const c of asList(d, "clips")) if (c.state === "ready" && String(c.id) !== String(clip.id)) clipSelect.append(h("option", { value: c.id }, c.name || `clip ${c.id}`));
+    const ready = asList(d, "clips").filter((c) => c.state === "ready");
+    pickerSlot.replaceChildren(clipPicker(ready, { current: clip.id, onPick: (c) => { if (String(c.id) !== String(clip.id)) location.hash = `#/label/${encodeURIComponent(c.id)}`; } }));
   }).catch(() => {});
 
   root.append(
-    h("div", { class: "row", style: { marginBottom: "10px" } }, h("h1", { style: { margin: 0 } }, "Labelling"), clipSelect,
-      h("span", { class: "spacer" }), saveState, retryBtn),
+    h("div", { class: "row", style: { marginBottom: "10px" } }, h("h1", { style: { margin: 0 } }, "Labelling"), pickerSlot,
+      h("span", { class: "spacer" }), undoBtn, redoBtn, saveState, retryBtn),
     saveErr,
     h("div", { class: "grid side-right" },
       h("div", { class: "panel" }, player.root, h("div", { style: { marginTop: "10px" } }, timeline)),
@@ -232,12 +282,13 @@ export async function mount(root, params) {
           h("div", { style: { marginTop: "10px" } }, selInfo), h("div", { class: "row", style: { marginTop: "8px" } }, startBtn, endBtn, deleteBtn)),
         h("div", { class: "panel" }, h("h2", {}, "Segments"),
           h("div", { class: "table-wrap", style: { maxHeight: "220px" } }, h("table", { class: "seg-list" },
-            h("thead", {}, h("tr", {}, h("th", {}, "label"), h("th", {}, "track"), h("th", { class: "num" }, "start"), h("th", { class: "num" }, "end"))), segTbody))),
+            h("thead", {}, h("tr", {}, h("th", {}, "label"), h("th", {}, "track"), h("th", { class: "num", title: "first frame" }, "first"), h("th", { class: "num", title: "last frame (inclusive)" }, "last"))), segTbody))),
         h("div", { class: "panel keys" },
           h("div", {}, h("kbd", {}, "drag"), " on a lane: new segment · drag its edges: adjust · drag it: move"),
           h("div", {}, h("kbd", {}, "space"), " play/pause  ", h("kbd", {}, "←"), h("kbd", {}, "→"), " frame (", h("kbd", {}, "shift"), " ×10)"),
           h("div", {}, h("kbd", {}, "["), h("kbd", {}, "]"), " set start / end (no selection: mark, then create)"),
-          h("div", {}, h("kbd", {}, "1"), "–", h("kbd", {}, "6"), " label  ", h("kbd", {}, "Delete"), " remove  ", h("kbd", {}, "Esc"), " deselect  ", h("kbd", {}, "↑"), h("kbd", {}, "↓"), " track  ", h("kbd", {}, "Home"), h("kbd", {}, "End"), " first / last frame")))));
+          h("div", {}, h("kbd", {}, "1"), "–", h("kbd", {}, "9"), " label (your own from 7)  ", h("kbd", {}, "Delete"), " remove  ", h("kbd", {}, "Esc"), " deselect  ", h("kbd", {}, "↑"), h("kbd", {}, "↓"), " track  ", h("kbd", {}, "Home"), h("kbd", {}, "End"), " first / last frame"),
+          h("div", {}, h("kbd", {}, "Ctrl"), "+", h("kbd", {}, "Z"), " undo  ", h("kbd", {}, "Ctrl"), "+", h("kbd", {}, "Shift"), "+", h("kbd", {}, "Z"), " redo")))));
 
   // ---- timeline
   const pct = (f) => `${(f / N) * 100}%`;
@@ -304,13 +355,15 @@ export async function mount(root, params) {
 
   const renderSide = () => {
     clear(labelButtons);
-    VOCABULARY.forEach((lab, i) => {
+    buttonLabels().forEach((lab, i) => {
       const s = segOf(selected);
       const on = s ? s.label === lab : currentLabel === lab;
       labelButtons.append(h("button", { class: `btn label-btn${on ? " on" : ""}`, dataset: { label: lab }, onclick: () => setLabel(lab) },
-        h("span", { class: "sw", style: { background: labelColour(lab) } }), lab, h("kbd", {}, String(i + 1))));
+        h("span", { class: "sw", style: { background: labelColour(lab) } }), lab, i < MAX_HOTKEYS ? h("kbd", {}, String(i + 1)) : null));
     });
-    const used = new Set([...VOCABULARY, ...segments.map((s) => s.label)]);
+    undoBtn.disabled = !undoStack.length;
+    redoBtn.disabled = !redoStack.length;
+    const used = new Set([...buttonLabels(), ...segments.map((s) => s.label)]);
     clear(vocabList);
     for (const l of used) vocabList.append(h("option", { value: l }));
     clear(segTbody);
@@ -319,7 +372,7 @@ export async function mount(root, params) {
     for (const s of sorted) {
       segTbody.append(h("tr", { class: `clickable${s.uid === selected ? " selected" : ""}`, onclick: () => { selected = s.uid; activeTrack = s.track; player.seek(s.start); render(); } },
         h("td", {}, h("span", { class: "badge", style: { background: labelColour(s.label), color: "#fff" } }, s.label)),
-        h("td", {}, `#${s.track}`), h("td", { class: "num" }, s.start), h("td", { class: "num" }, s.end)));
+        h("td", {}, `#${s.track}`), h("td", { class: "num" }, s.start), h("td", { class: "num" }, s.end - 1)));
     }
     deleteBtn.disabled = !segOf(selected);
     player.draw();
@@ -426,6 +479,11 @@ export async function mount(root, params) {
   // ---- keyboard
   const onKey = (e) => {
     if (e.target.closest && e.target.closest("input, select, textarea") && e.target !== player.scrub) return;
+    if ((e.ctrlKey || e.metaKey) && !e.altKey && (e.key === "z" || e.key === "Z" || e.key === "y")) {
+      e.preventDefault();
+      if (e.key === "y" || e.shiftKey) redo(); else undo();
+      return;
+    }
     if (e.ctrlKey || e.metaKey || e.altKey) return;
     const s = segOf(selected);
     switch (e.key) {
@@ -447,7 +505,7 @@ export async function mount(root, params) {
       case "Backspace": if (s) { e.preventDefault(); removeSelected(); } break;
       case "Escape": selected = null; markStart = null; render(); break;
       default:
-        if (/^[1-9]$/.test(e.key) && Number(e.key) <= VOCABULARY.length) { e.preventDefault(); setLabel(VOCABULARY[Number(e.key) - 1]); }
+        if (/^[1-9]$/.test(e.key) && Number(e.key) <= buttonLabels().length) { e.preventDefault(); setLabel(buttonLabels()[Number(e.key) - 1]); }
     }
   };
   document.addEventListener("keydown", onKey);
