@@ -51,6 +51,8 @@ export async function mount(root) {
   const feed = h("ul", { class: "feed", "data-testid": "event-feed" });
   const feedEmpty = h("div", { class: "muted small" }, "Gesture events appear here as they are detected.");
   const minProb = h("input", { type: "number", min: 0, max: 1, step: 0.05, placeholder: "server", style: { width: "76px" }, title: "minimum probability of the events sent back (empty: the server's default)" });
+  const refractory = h("input", { type: "number", min: 0, max: 3600, step: 0.5, placeholder: "off", style: { width: "70px" }, "aria-label": "refractory seconds",
+    title: "no second event of one gesture for one person within this many seconds (empty: off)" });
   const peopleNow = h("span", { class: "small muted" });
 
   root.append(h("div", { class: "grid side-right" },
@@ -196,6 +198,9 @@ export async function mount(root) {
       pendingFrame = { frameId: msg.frame_id, decoded: img.decode().then(() => img, () => null) };
     } else if (msg.type === "status" || msg.type === "state") {
       statusLine.textContent = `source ${msg.state || ""}${msg.error ? `: ${msg.error}` : ""}${msg.message ? `: ${msg.message}` : ""}`;
+      if (msg.state === "stopped") showBanner("The source is stopped: nothing is read or processed. Start it to go on.", "info");
+      else showBanner("");
+      loadSources();
     }
   };
 
@@ -234,11 +239,31 @@ export async function mount(root) {
       showSourceState();
     } catch (e) { ctrlErr.show(e); }
   };
+  // the source itself runs until it is stopped (Stop watching only closes this page's view of it)
+  const runBtn = h("button", { class: "btn", "data-testid": "source-run", onclick: async () => {
+    const s = sources.find((x) => String(x.id) === sourceSelect.value);
+    if (!s) return;
+    const stop = s.state !== "stopped" && s.state !== "failed";
+    try {
+      await post(`/api/sources/${encodeURIComponent(s.id)}/${stop ? "stop" : "start"}`);
+      await loadSources();
+    } catch (e) { ctrlErr.show(e); }
+  } }, "Stop source");
   const showSourceState = () => {
     clear(sourceState);
     const s = sources.find((x) => String(x.id) === sourceSelect.value);
     if (s && s.state) sourceState.append(badge(s.state));
     if (s && s.error) sourceState.append(h("span", { class: "small", style: { color: "var(--bad)" } }, ` ${s.error}`));
+    if (s) {
+      const settings = [s.gestures ? `gestures ${s.gestures.join(", ")}` : null, s.min_probability ? `p ≥ ${s.min_probability}` : null,
+        s.refractory_s ? `refractory ${s.refractory_s} s` : null].filter(Boolean).join(" · ");
+      if (settings) sourceState.append(h("span", { class: "small muted" }, ` ${settings}`));
+    }
+    runBtn.hidden = !s;
+    const stopped = s && (s.state === "stopped" || s.state === "failed");
+    runBtn.textContent = stopped ? "▶ Start source" : "■ Stop source";
+    runBtn.title = stopped ? "start reading and processing this source again (a file from its start)"
+      : `stop reading and processing this source on the server (${s ? s.viewers : 0} viewer${s && s.viewers === 1 ? "" : "s"}); start it again later`;
   };
   sourceSelect.addEventListener("change", showSourceState);
   const watch = () => {
@@ -256,6 +281,21 @@ export async function mount(root) {
     const uri = h("input", { type: "text", placeholder: "/path/to/video.mp4", style: { width: "260px" } });
     const name = h("input", { type: "text", placeholder: "name (optional)", style: { width: "140px" } });
     const loop = h("input", { type: "checkbox", checked: true });
+    // the source's gesture settings: which gestures, how sure, how often per person
+    const gestureBox = h("div", { class: "row small", "data-testid": "source-gestures" }, h("span", { class: "muted" }, "gestures:"));
+    const srcMinP = h("input", { type: "number", min: 0, max: 1, step: 0.05, value: 0, style: { width: "70px" }, "aria-label": "source minimum probability" });
+    const srcRefractory = h("input", { type: "number", min: 0, max: 3600, step: 0.5, value: 0, style: { width: "70px" }, "aria-label": "source refractory seconds",
+      title: "no second event of one gesture for one person within this many seconds (0: off)" });
+    const gestureTicks = [];
+    get("/api/models").then((d) => {
+      const active = asList(d, "models").find((m) => m.active);
+      for (const l of (active ? active.labels : []).filter((x) => x !== "neutral")) {
+        const cb = h("input", { type: "checkbox", checked: true, value: l, "aria-label": `gesture ${l}` });
+        gestureTicks.push(cb);
+        gestureBox.append(h("label", { class: "row small" }, cb, l));
+      }
+      if (!active) gestureBox.append(h("span", { class: "muted" }, "no active model"));
+    }).catch(() => {});
     const err = errorSlot();
     kind.addEventListener("change", () => { uri.placeholder = { file: "/path/to/video.mp4", webcam: "0", url: "rtsp://camera/stream" }[kind.value]; });
     const box = h("div", { class: "panel", style: { marginTop: "10px" } }, h("h2", {}, "Add a server-side source"),
@@ -263,8 +303,11 @@ export async function mount(root) {
         h("button", { class: "btn primary", onclick: async () => {
           err.clear();
           try {
-            const body = { kind: kind.value, uri: uri.value.trim(), loop: loop.checked };
+            const body = { kind: kind.value, uri: uri.value.trim(), loop: loop.checked,
+              min_probability: Number(srcMinP.value) || 0, refractory_s: Number(srcRefractory.value) || 0 };
             if (name.value.trim()) body.name = name.value.trim();
+            const picked = gestureTicks.filter((c) => c.checked).map((c) => c.value);
+            if (gestureTicks.length && picked.length < gestureTicks.length) body.gestures = picked;
             const s = await post("/api/sources", body);
             await loadSources();
             if (s && s.id !== undefined) sourceSelect.value = String(s.id);
@@ -273,7 +316,10 @@ export async function mount(root) {
             watch();
           } catch (e) { err.show(e); }
         } }, "Add and watch"),
-        h("button", { class: "btn", onclick: () => box.remove() }, "Cancel")), err);
+        h("button", { class: "btn", onclick: () => box.remove() }, "Cancel")),
+      h("div", { class: "row", style: { marginTop: "8px" } }, gestureBox),
+      h("div", { class: "row small", style: { marginTop: "6px" } }, h("label", { class: "row small" }, "min probability", srcMinP),
+        h("label", { class: "row small" }, "refractory (s)", srcRefractory)), err);
     return box;
   };
 
@@ -307,6 +353,8 @@ export async function mount(root) {
         const hello = { type: "hello" };
         const mp = minProb.value.trim() === "" ? NaN : Number(minProb.value);
         if (Number.isFinite(mp)) hello.min_probability = Math.max(0, Math.min(1, mp));
+        const rs = refractory.value.trim() === "" ? NaN : Number(refractory.value);
+        if (Number.isFinite(rs) && rs > 0) hello.refractory_s = rs;
         sock.send(JSON.stringify(hello));
       },
     });
@@ -356,7 +404,8 @@ export async function mount(root) {
       controls.append(sourceSelect, sourceState,
         h("label", { class: "row small", title: "show the source's picture under the skeletons" }, previewBox, "video"),
         h("button", { class: "btn primary", onclick: watch }, "Watch"),
-        h("button", { class: "btn", onclick: disconnect }, "Stop"),
+        h("button", { class: "btn", onclick: disconnect, title: "close this page's view; the source goes on" }, "Stop watching"),
+        runBtn,
         h("button", { class: "btn", title: "Add a server-side source", onclick: () => {
           if (!root.querySelector(".add-source")) { const f = addForm(); f.classList.add("add-source"); stage.parentElement.after(f); }
         } }, "+ Source"),
@@ -367,7 +416,7 @@ export async function mount(root) {
         } }, "✕"));
       loadSources();
     } else {
-      controls.append(fpsSel, sizeSel, h("label", { class: "row small" }, "min p", minProb),
+      controls.append(fpsSel, sizeSel, h("label", { class: "row small" }, "min p", minProb), h("label", { class: "row small" }, "refractory s", refractory),
         h("button", { class: "btn primary", onclick: startWebcam }, "Start webcam"),
         h("button", { class: "btn", onclick: disconnect }, "Stop"));
     }
