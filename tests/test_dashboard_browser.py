@@ -96,9 +96,26 @@ def wait_ready_clip(pg, name: str, timeout_ms: int = 120_000):
 
 # ---------------------------------------------------------------------------------------------------
 
+def test_the_first_screen_says_where_to_start(page):
+    """A fresh server's dashboard opens on the steps (upload, label, train, evaluate, go live), the
+    first one marked next, each linking to its page; not on an empty Live box."""
+    from playwright.sync_api import expect
+    page.goto(page.server.base_url + "/")
+    steps = page.locator("[data-testid=steps] li")
+    expect(steps).to_have_count(5)
+    assert steps.evaluate_all("ls => ls.map(l => l.dataset.step)") == ["upload", "label", "train", "evaluate", "live"]
+    expect(page.locator(".step.next")).to_have_attribute("data-step", "upload")
+    expect(page.locator(".step.next")).to_contain_text("no clips yet")
+    expect(page.locator("[data-step=live]")).to_contain_text("active model: default")
+    expect(page.locator(".tabs a[data-page=start]")).to_have_class("active")
+    shot(page, "start")
+    page.locator(".step.next").get_by_role("link").click()
+    expect(page.locator("main")).to_contain_text("Drop videos")
+
+
 def test_every_page_renders_and_api_errors_show_next_to_their_cause(page):
     from playwright.sync_api import expect
-    for name, marker in [("live", "Events"), ("clips", "Drop videos"), ("label", "Pick a clip"),
+    for name, marker in [("start", "Upload a clip"), ("live", "Events"), ("clips", "Drop videos"), ("label", "Pick a clip"),
                          ("training", "Train a gesture model"), ("evaluation", "Run an evaluation"),
                          ("models", "Gesture models")]:
         page.goto_hash(name)
@@ -122,6 +139,14 @@ def test_every_page_renders_and_api_errors_show_next_to_their_cause(page):
     page.goto_hash("training")
     page.get_by_role("button", name="Start training").click()
     expect(page.locator(".page-training .msg.error").first).to_contain_text("dataset")
+    # a 403 for a path outside the import folders says what is wrong, and does not blame the token
+    page.fill("input[name=import_path]", "/usr/share/" + "../share/" * 30)
+    page.get_by_role("button", name="Import", exact=True).click()
+    refused = page.locator(".page-training .msg.error", has_text="outside the folders")
+    expect(refused).to_contain_text("403")
+    assert "token" not in refused.inner_text()
+    box, panel = refused.bounding_box(), refused.locator("xpath=ancestor::div[contains(@class,'panel')]").bounding_box()
+    assert box["x"] + box["width"] <= panel["x"] + panel["width"] + 1, "the long path overflows its box"
 
 
 def test_upload_extract_label_with_mouse_and_keyboard_persists_over_reload(page):
@@ -150,7 +175,7 @@ def test_upload_extract_label_with_mouse_and_keyboard_persists_over_reload(page)
     page.locator(".clip-detail canvas.overlay").wait_for()
     page.keyboard.press("ArrowRight")
     page.keyboard.press("ArrowRight")
-    expect(page.locator(".clip-detail .counter")).to_contain_text("3 / 60")
+    expect(page.locator(".clip-detail .counter")).to_contain_text("frame 2 of 0–59")  # from 0, as the timeline
     shot(page, "clips")
 
     page.get_by_role("link", name="Label this clip →").click()
@@ -245,7 +270,10 @@ def test_upload_extract_label_with_mouse_and_keyboard_persists_over_reload(page)
     # the labelled clip goes into a dataset through the dataset builder
     page.goto_hash("training")
     page.fill(".page-training input[placeholder='dataset name']", "labelled fixture")
-    page.locator("input[aria-label='include pose2sim_multiperson']").uncheck()
+    # the builder ticks labelled clips of the live pose model's joints by default (the other clip has no labels)
+    expect(page.locator("input[aria-label='include pose2sim_multiperson']")).not_to_be_checked()
+    expect(page.locator("input[aria-label='include pose2sim_multiperson']")).to_be_hidden()   # "labelled" filter
+    expect(page.locator("input[aria-label='include sports2d_4x3']")).to_be_checked()
     page.get_by_role("button", name="Create dataset").click()
     expect(page.locator("select[name=dataset] option:checked")).to_have_text("labelled fixture")
     with api(srv) as http:
@@ -281,26 +309,43 @@ def test_import_train_evaluate_compare_and_manage_models(page):
     srv = page.server
     folder = _synthetic_folder(srv)
     page.goto_hash("training")
-    # the form starts at the paper's best values
-    for k, v in {"alpha": "0.8", "beta": "0.4", "gamma": "1", "codebook_size": "2000", "neighbours": "2", "weight_factor": "3"}.items():
-        assert page.input_value(f"input[name={k}]") == v
+    # the form starts at the server's defaults (the estimator's: what gesturelets train uses)
+    from gesturelets.recognition.estimator import BagOfGesturelets
+    est = BagOfGesturelets().get_params()
+    expect(page.locator("[data-testid=defaults-hint]")).to_contain_text("measured")
+    for k in ("alpha", "beta", "gamma", "codebook_size", "neighbours", "weight_factor", "arm_weight", "part_histograms",
+              "posture_words", "max_false_rate"):
+        assert float(page.input_value(f"input[name={k}]")) == float(est[k]), k
+    assert page.input_value("select[name=normalisation]") == "rms" and not page.is_checked("input[name=use_angles]")
     page.fill("input[name=import_path]", str(folder))
     page.select_option("select[aria-label='import split']", "random")
     page.get_by_role("button", name="Import", exact=True).click()
     expect(page.locator(".page-training")).to_contain_text("imported 36 clips", timeout=120_000)
     expect(page.locator("select[name=dataset] option:checked")).to_have_text("synthetic")
-    # start one at the paper's K = 2000 and cancel it while it runs
+    # start one at the default K and cancel it while it runs
     page.fill("input[name=model_name]", "cancelled model")
     page.get_by_role("button", name="Start training").click()
     page.locator(".job-box").get_by_role("button", name="Cancel").click()
     expect(page.locator(".job-box")).to_contain_text("Training was cancelled", timeout=60_000)
     expect(page.get_by_role("button", name="Start training")).to_be_enabled()
+    # the paper's values are a button away, and every one of them reaches the model
+    page.get_by_role("button", name="Paper defaults").click()
+    assert page.input_value("input[name=alpha]") == "0.8" and page.input_value("input[name=codebook_size]") == "2000"
+    assert page.input_value("select[name=normalisation]") == "paper" and page.is_checked("input[name=use_angles]")
     _train(page, "neutral model", "neutral")
     with api(srv) as http:  # every form field reaches the model, the two detector fields included
         trained = next(m for m in http.get("/api/models").json() if m["name"] == "neutral model")
         params = http.get(f"/api/models/{trained['id']}").json()["params"]
     assert params["arm_weight"] == 0 and params["max_false_rate"] == 0.02 and params["codebook_size"] == 48
-    assert params["part_histograms"] == 0 and params["posture_words"] == 0
+    assert params["part_histograms"] == 0 and params["posture_words"] == 0 and params["alpha"] == 0.8
+    assert params["normalisation"] == "paper" and params["use_angles"] is True
+    # the jobs table follows the job the panel follows: both say it succeeded, at 100 %
+    row = page.locator("tr[data-job]").first
+    expect(row).to_contain_text("succeeded")
+    expect(row).to_contain_text("100 %")
+    expect(page.locator("[data-testid=job-progress]")).to_contain_text("100 %")
+    page.get_by_role("button", name="Measured defaults").click()
+    assert float(page.input_value("input[name=alpha]")) == float(est["alpha"])
     shot(page, "training")
     _train(page, "vanilla model", "vanilla")
 
@@ -375,6 +420,10 @@ def test_import_train_evaluate_compare_and_manage_models(page):
     expect(cols).to_have_count(2)
     expect(cols.nth(0).locator("table.annex")).to_have_count(1)
     expect(cols.nth(1).locator("[data-testid=pies] canvas")).not_to_have_count(0)
+    # every class name under the bars (Chart.js would skip every other one when they do not fit flat)
+    shown = page.locator("canvas[aria-label='compare tpr']").evaluate(
+        "c => [Chart.getChart(c).scales.x.ticks.length, JSON.parse(c.dataset.classes).length]")
+    assert shown[0] == shown[1] >= 2, shown
     shot(page, "evaluation-compare", full_page=True)
 
     # models: activate, export, import the export, delete the import
@@ -545,3 +594,180 @@ def test_an_avi_upload_plays_under_its_skeletons(page, tmp_path):
             return hi - lo; }""")
         assert spread > 40, f"the AVI clip's video shows no picture on {route}"
     shot(page, "label-avi")
+
+
+def _upload_synthetic(srv, name: str, labels=("waving", "clapping", "neutral"), per_class: int = 1, seed: int = 5,
+                      joint_set: str = "coco17", names: dict | None = None) -> list[dict]:
+    """Synthetic skeleton clips uploaded over the API (ready, labelled), named name-0, name-1, ..."""
+    from gesturelets.recognition.synthetic import generate_clips
+    from gesturelets.skeletons.sequence_file import Segment, sequence_to_dict
+    from service_fixtures import wait_job
+    out = []
+    with api(srv) as http:
+        for i, seq in enumerate(generate_clips(per_class, seed=seed, labels=list(labels), joint_set=joint_set)):
+            if names:
+                seq.segments = [Segment(g.track, names.get(g.label, g.label), g.start, g.end) for g in seq.segments]
+            r = http.post("/api/clips", files={"file": (f"{name}-{i}.json", json.dumps(sequence_to_dict(seq)).encode())})
+            assert wait_job(http, r.json()["job"]["id"])["state"] == "succeeded"
+            out.append(http.get(f"/api/clips/{r.json()['clip']['id']}").json())
+    return out
+
+
+def test_labelling_undo_redo_own_labels_kept_and_a_searchable_picker(page):
+    from playwright.sync_api import expect
+    srv = page.server
+    clips = _upload_synthetic(srv, "picker", seed=7)
+    clip = clips[0]
+    page.goto_hash("label")
+    # the chooser is one search field, not a page of buttons
+    page.fill(".picker-input", "picker-2")
+    expect(page.locator(".picker-item")).to_have_count(1)
+    page.keyboard.press("Enter")
+    expect(page).to_have_url(f"{srv.base_url}/#/label/{clips[2]['id']}")
+    page.goto_hash(f"label/{clip['id']}")
+    page.locator(".tl-seg").first.wait_for()
+    before = page.locator(".tl-seg").count()
+    state = page.locator("[data-testid=save-state]")
+    # an own label becomes a button with hotkey 7, and stays one after a reload
+    page.locator(".tl-seg").first.click()
+    page.fill("input[aria-label=label]", "pointing")
+    page.press("input[aria-label=label]", "Enter")
+    expect(page.locator(".tl-seg[data-label=pointing]")).to_have_count(1)
+    expect(state).to_have_text("saved")
+    page.keyboard.press("Delete")
+    expect(page.locator(".tl-seg")).to_have_count(before - 1)
+    expect(state).to_have_text("saved")
+    # undo the delete, undo the relabelling, redo it: the server follows each step
+    page.keyboard.press("Control+z")
+    expect(page.locator(".tl-seg")).to_have_count(before)
+    expect(page.locator(".tl-seg[data-label=pointing]")).to_have_count(1)
+    page.get_by_role("button", name="↶ Undo").click()
+    expect(page.locator(".tl-seg[data-label=pointing]")).to_have_count(0)
+    page.keyboard.press("Control+Shift+z")
+    expect(page.locator(".tl-seg[data-label=pointing]")).to_have_count(1)
+    expect(state).to_have_text("saved")
+    with api(srv) as http:
+        assert "pointing" in [s["label"] for s in http.get(f"/api/clips/{clip['id']}/labels").json()["segments"]]
+    page.goto_hash(f"label/{clips[1]['id']}")
+    page.locator(".tl-seg").first.wait_for()
+    button = page.locator(".label-btn[data-label=pointing]")
+    expect(button).to_contain_text("7")
+    page.locator(".tl-seg").first.click()
+    page.keyboard.press("7")
+    expect(page.locator(".tl-seg[data-label=pointing]")).to_have_count(1)
+    # one frame numbering: the table's first and last frame are the timeline's
+    seg = page.locator(".tl-seg[data-label=pointing]")
+    first, last = seg.get_attribute("title").split("frames ")[1].split("–")
+    row = page.locator(".seg-list tbody tr.selected td")
+    assert [row.nth(2).inner_text(), row.nth(3).inner_text()] == [first, last]
+    shot(page, "labelling-own-label")
+
+
+def test_evaluation_warns_for_unknown_labels_refuses_none_shared_and_links_to_its_result(page):
+    from playwright.sync_api import expect
+    from service_fixtures import wait_job
+    srv = page.server
+    some = _upload_synthetic(srv, "msr-ish", per_class=2, seed=8, names={"clapping": "hand clap"})
+    none = _upload_synthetic(srv, "msr-only", labels=("waving", "clapping"), per_class=1, seed=9,
+                             names={"waving": "high arm wave", "clapping": "hand clap"})
+    with api(srv) as http:
+        default = next(m for m in http.get("/api/models").json() if m["origin"] == "default")
+        ds_some = http.post("/api/datasets", json={"name": "some shared", "clips": [{"clip_id": c["id"], "split": "test"} for c in some]}).json()
+        http.post("/api/datasets", json={"name": "none shared", "clips": [{"clip_id": c["id"], "split": "test"} for c in none]})
+        r = http.post("/api/evaluations", json={"model_id": default["id"], "dataset_id": ds_some["id"], "protocol": "recognition"})
+        job = wait_job(http, r.json()["id"], timeout=120)
+        ev_id = job["result"]["evaluation_id"]
+    # a link to the result opens it, with its warnings above the numbers
+    page.goto_hash(f"evaluation/{ev_id}")
+    view = page.locator(".eval-view")
+    expect(view).to_contain_text(ev_id)
+    warn = view.locator("[data-testid=eval-warnings]")
+    expect(warn).to_contain_text("hand clap (2)")
+    expect(warn).to_contain_text("Scored on waving only")
+    shot(page, "evaluation-warnings", full_page=True)
+    # a dataset that shares no gesture with the model is refused, and says why
+    select_by_text(page, "select[name=model]", "default")
+    select_by_text(page, "select[name=dataset]", "none shared")
+    page.get_by_role("button", name="Run evaluation").click()
+    expect(page.locator(".page-evaluation .msg.error").first).to_contain_text("shares no gesture with the model")
+
+
+def test_models_show_joints_and_training_data_and_refuse_one_the_camera_cannot_feed(page):
+    from playwright.sync_api import expect
+    from service_fixtures import wait_job
+    srv = page.server
+    clips = _upload_synthetic(srv, "op18", per_class=3, seed=10, joint_set="openpose18")
+    with api(srv) as http:
+        ds = http.post("/api/datasets", json={"name": "openpose joints", "clips": [{"clip_id": c["id"], "split": "train"} for c in clips]}).json()
+        r = http.post("/api/training", json={"dataset_id": ds["id"], "name": "openpose model", "codebook_size": 40, "part_histograms": 0})
+        assert wait_job(http, r.json()["id"], timeout=180)["state"] == "succeeded"
+    page.goto_hash("models")
+    row = page.locator("tr[data-model]", has_text="openpose model")
+    expect(row).to_contain_text("openpose18")
+    expect(row).to_contain_text("not live")
+    expect(row.locator("[data-testid=trained-on]")).to_contain_text("9 clips, 9 examples")
+    expect(page.locator("tr[data-model]", has_text="default")).to_contain_text("coco17")
+    row.get_by_role("button", name="Activate").click()
+    expect(row.locator(".msg.error")).to_contain_text("cannot run on the camera")
+    expect(row.get_by_role("button", name="Activate anyway")).to_be_visible()
+    row.click()
+    expect(page.locator("[data-testid=live-problem]")).to_contain_text("lack neck")
+    shot(page, "models-not-live")
+    with api(srv) as http:
+        assert http.get("/api/info").json()["active_model_name"] != "openpose model"
+
+
+def test_training_says_what_a_tiny_training_set_lacks(page):
+    from playwright.sync_api import expect
+    srv = page.server
+    clips = _upload_synthetic(srv, "tiny", labels=("waving", "clapping"), per_class=1, seed=11)
+    with api(srv) as http:
+        http.post("/api/datasets", json={"name": "tiny set", "clips": [{"clip_id": c["id"], "split": "train"} for c in clips]})
+    page.goto_hash("training")
+    select_by_text(page, "select[name=dataset]", "tiny set")
+    page.fill("input[name=model_name]", "tiny model")
+    page.fill("input[name=codebook_size]", "300")
+    page.fill("input[name=part_histograms]", "0")
+    page.get_by_role("button", name="Start training").click()
+    warnings = page.locator("[data-testid=training-warnings]")
+    expect(warnings).to_contain_text("few training examples: clapping (1), waving (1)", timeout=180_000)
+    expect(warnings).to_contain_text("not the 300 asked")
+    expect(warnings).to_contain_text("without 'neutral' examples")
+    shot(page, "training-warnings")
+
+
+def test_live_source_stops_and_starts_with_its_gesture_settings(page):
+    from playwright.sync_api import expect
+    srv = page.server
+    page.goto_hash("live")
+    page.get_by_role("tab", name="Server source").click()
+    page.get_by_role("button", name="+ Source").click()
+    form = page.locator(".add-source")
+    form.locator("input[placeholder='/path/to/video.mp4']").fill(str(SOURCE_CLIP))
+    form.locator("input[placeholder^='name']").fill("settings loop")
+    form.locator("input[aria-label='gesture bowing']").uncheck()
+    form.locator("input[aria-label='source minimum probability']").fill("0.3")
+    form.locator("input[aria-label='source refractory seconds']").fill("4")
+    form.get_by_role("button", name="Add and watch").click()
+    expect(page.locator("[data-counter=fps]")).not_to_have_text("–", timeout=60_000)
+    with api(srv) as http:
+        src = next(s for s in http.get("/api/sources").json() if s["name"] == "settings loop")
+    assert src["refractory_s"] == 4 and src["min_probability"] == 0.3 and "bowing" not in src["gestures"]
+    assert "waving" in src["gestures"]
+    run = page.locator("[data-testid=source-run]")
+    expect(run).to_have_text("■ Stop source")
+    run.click()
+    expect(run).to_have_text("▶ Start source", timeout=10_000)
+    expect(page.locator(".live-banner")).to_contain_text("The source is stopped")
+    with api(srv) as http:
+        frames = http.get(f"/api/sources/{src['id']}").json()["frames"]
+        page.wait_for_timeout(1000)
+        info = http.get(f"/api/sources/{src['id']}").json()
+        assert info["state"] == "stopped" and info["frames"] == frames
+    shot(page, "live-source-stopped")
+    run.click()
+    expect(run).to_have_text("■ Stop source", timeout=10_000)
+    with api(srv) as http:
+        page.wait_for_timeout(1500)
+        assert http.get(f"/api/sources/{src['id']}").json()["frames"] > frames
+        http.delete(f"/api/sources/{src['id']}")

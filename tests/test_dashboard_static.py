@@ -65,16 +65,12 @@ def test_vendored_library_has_licence_and_notice_entry():
     assert "static/vendor/chart.umd.min.js" in (REPO / "NOTICE").read_text(encoding="utf-8")
 
 
-def test_paper_defaults_in_training_form():
-    """The training form starts at the paper's best hyper-parameters (α 0.8, β 0.4, γ 1, K 2000, m 2, weight 3,
-    no arm block, whole clips only, one codebook) and the detector's default false-alarm allowance."""
+def test_training_form_takes_its_defaults_from_the_server():
+    """One set of defaults: the form fills in GET /api/training/defaults (the estimator's, which
+    gesturelets train uses) and the paper's from the same answer; it holds no values of its own."""
     text = (STATIC / "js" / "pages" / "training.js").read_text(encoding="utf-8")
-    m = re.search(r"PAPER_DEFAULTS = (\{[^}]*\})", text)
-    assert m, "PAPER_DEFAULTS not found"
-    defaults = json.loads(re.sub(r"(\w+):", r'"\1":', m.group(1)))
-    assert defaults == {"alpha": 0.8, "beta": 0.4, "gamma": 1, "codebook_size": 2000, "neighbours": 2, "weight_factor": 3,
-                        "arm_weight": 0, "max_false_rate": 0.02, "part_histograms": 0,
-                        "posture_words": 0}
+    assert '"/api/training/defaults"' in text and "defaults.paper" in text and "defaults.measured" in text
+    assert not re.search(r"PAPER_DEFAULTS|alpha:\s*0\.8|codebook_size:\s*2000", text)
 
 
 def test_pie_colours_are_the_command_lines():
