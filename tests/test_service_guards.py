@@ -96,3 +96,28 @@ def test_a_model_that_cannot_read_the_cameras_joints_is_refused_at_activation(li
         for mid in active:
             assert http.post(f"/api/models/{mid}/activate").status_code == 200
         assert http.delete(f"/api/models/{model_id}").status_code == 204
+
+
+def test_a_job_reports_each_stage_as_it_begins():
+    """Training progress moves: each stage the estimator names reaches the job's message when it begins
+    (the progress throttle held back a stage that came right after another, and the long k-means then
+    showed the one before it), repeats of one stage stay throttled."""
+    from gesturelets.app.worker import Reporter
+
+    class Pipe:
+        def __init__(self):
+            self.sent = []
+
+        def send(self, msg):
+            self.sent.append(msg)
+
+    pipe = Pipe()
+    rep = Reporter(pipe, None).sub(0.05, 0.95)
+    progress = rep.progress_fn("training")
+    progress(0.02, 1.0, "descriptors")
+    progress(0.15, 1.0, "codebook")
+    progress(0.16, 1.0, "codebook")
+    assert [m[2] for m in pipe.sent] == ["training: descriptors", "training: codebook"]
+    assert pipe.sent[1][1] == 0.05 + 0.9 * 0.15
+    progress(0.3)
+    assert pipe.sent[-1][2] == "training"

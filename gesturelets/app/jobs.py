@@ -113,6 +113,10 @@ class JobManager:
                          for lane, q in self._queues.items() for i in range(max_jobs)]
         for t in self._threads:
             t.start()
+        # the forkserver (one start, the heavy imports) comes up now, not when the first job waits for it
+        # (a first training sat at "starting a worker process" for as long as that took)
+        if _CTX.get_start_method() == "forkserver":
+            threading.Thread(target=_start_forkserver, name="job-forkserver", daemon=True).start()
 
     # -- public ---------------------------------------------------------------------------------------
     def submit(self, spec: JobSpec) -> None:
@@ -289,6 +293,14 @@ class JobManager:
             self._finish(run, "cancelled", "cancelled by the user", message="cancelled")
         else:
             self._finish(run, "failed", str(outcome[1]), message="failed")
+
+
+def _start_forkserver() -> None:
+    from multiprocessing import forkserver
+    try:
+        forkserver.ensure_running()
+    except Exception as e:  # noqa: BLE001 - the first job starts it then, and says why it cannot
+        log.warning("could not start the job forkserver early: %s", e)
 
 
 def _describe_exit(code: int | None) -> str:

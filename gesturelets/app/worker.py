@@ -62,6 +62,7 @@ class Reporter:
     def __init__(self, conn, cancel_event, lo: float = 0.0, hi: float = 1.0):
         self.conn, self.cancel_event, self.lo, self.hi = conn, cancel_event, lo, hi
         self._last = 0.0
+        self._message: str | None = None
 
     def cancelled(self) -> bool:
         return self.cancel_event is not None and self.cancel_event.is_set()
@@ -75,8 +76,9 @@ class Reporter:
         frac = float(done) if total is None else (float(done) / total if total else 0.0)
         frac = self.lo + (self.hi - self.lo) * min(max(frac, 0.0), 1.0)
         now = time.monotonic()
-        if now - self._last >= 0.1 or frac >= self.hi:
-            self._last = now
+        # a new stage always goes out (a long one after it may report nothing for a while)
+        if now - self._last >= 0.1 or frac >= self.hi or message != self._message:
+            self._last, self._message = now, message
             self.conn.send(("progress", frac, message))
 
     def sub(self, lo: float, hi: float) -> "Reporter":
@@ -85,8 +87,9 @@ class Reporter:
         return r
 
     def progress_fn(self, message: str = "") -> Callable:
-        """A ``progress(done, total)`` callback for library functions."""
-        return lambda done, total=None: self(done, total, message)
+        """A ``progress(done, total, stage="")`` callback for library functions (the stage, where they
+        name one, follows ``message``: "training: codebook")."""
+        return lambda done, total=None, stage="": self(done, total, f"{message}: {stage}" if stage else message)
 
 
 # -- helpers -----------------------------------------------------------------------------------------

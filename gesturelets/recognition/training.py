@@ -41,8 +41,8 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
     """Fit a :class:`BagOfGesturelets` on the labelled segments of ``sequences``.
 
     ``params``: estimator parameters (see :data:`PARAM_NAMES`; unknown names are an error;
-    ``joint_set`` defaults to the sequences' own). ``progress(done, total)`` is called with
-    ``total = 1.0``; ``cancelled()`` returning true raises :class:`~.cancellation.Cancelled`.
+    ``joint_set`` defaults to the sequences' own). ``progress(done, total, stage)`` is called with
+    ``total = 1.0`` and the estimator's stage ("descriptors", "codebook", ..., "thresholds"); ``cancelled()`` returning true raises :class:`~.cancellation.Cancelled`.
     Raises ``ValueError`` for an empty training set, a requested label with no examples, etc."""
     params = dict(params or {})
     unknown = set(params) - set(PARAM_NAMES)
@@ -55,7 +55,7 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
         raise ValueError("empty training set: the sequences have no labelled segments")
     t0 = time.time()
     est = BagOfGesturelets(joint_set=js, **params)
-    cb = (lambda f, msg="": progress(float(f), 1.0)) if progress else None
+    cb = (lambda f, msg="": progress(float(f), 1.0, msg)) if progress else None
     est.fit(X, y, progress=cb, cancelled=cancelled)
     fps = sorted({float(s.fps) for s in seqs})
     training = {
