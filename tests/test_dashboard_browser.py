@@ -771,3 +771,29 @@ def test_live_source_stops_and_starts_with_its_gesture_settings(page):
         page.wait_for_timeout(1500)
         assert http.get(f"/api/sources/{src['id']}").json()["frames"] > frames
         http.delete(f"/api/sources/{src['id']}")
+
+
+def test_dataset_builder_filters_ticks_in_bulk_and_adds_keeping_the_split(page):
+    from playwright.sync_api import expect
+    srv = page.server
+    first = _upload_synthetic(srv, "bulk-a", labels=("waving", "neutral"), per_class=2, seed=12)
+    more = _upload_synthetic(srv, "bulk-b", labels=("waving", "neutral"), per_class=2, seed=13)
+    with api(srv) as http:
+        ds = http.post("/api/datasets", json={"name": "bulk set", "clips": [
+            {"clip_id": first[0]["id"], "split": "test"}, {"clip_id": first[1]["id"], "split": "train"}]}).json()
+    page.goto_hash("training")
+    select_by_text(page, "select[name=dataset]", "bulk set")
+    page.get_by_role("button", name="Untick shown").click()
+    page.fill("input[aria-label='filter clips']", "bulk-b")
+    expect(page.locator("[data-testid=builder-count]")).to_contain_text("4 shown")
+    expect(page.locator("tr[data-clip-id]:visible", has_text="bulk-a")).to_have_count(0)
+    page.get_by_role("button", name="Tick shown", exact=True).click()
+    expect(page.locator("[data-testid=builder-count]")).to_contain_text("4 ticked")
+    page.fill("input[aria-label='filter clips']", "bulk-a-0")   # a clip the dataset has already, ticked too
+    page.get_by_role("button", name="Tick shown", exact=True).click()
+    page.get_by_role("button", name="Add to selected dataset").click()
+    with api(srv) as http:
+        clips = {c["clip_id"]: c["split"] for c in http.get(f"/api/datasets/{ds['id']}").json()["clips"]}
+    assert clips[first[0]["id"]] == "test" and clips[first[1]["id"]] == "train"   # kept as they were
+    assert {c["id"] for c in more} <= set(clips) and len(clips) == 6
+    shot(page, "dataset-builder")
