@@ -687,6 +687,7 @@ def test_a_source_stops_and_starts_again_with_its_viewer_connected(live_server):
                 assert ready["type"] == "ready" and ready["refractory_s"] == 3.0
                 assert ready["min_probabilities"] == {labels[0]: 0.8}
                 recv_until(viewer, lambda m: m["type"] == "result")
+                running = active_streams(live_server, "source")   # other tests' sources may run beside it
                 r = http.post(f"/api/sources/{sid}/stop")
                 assert r.status_code == 200 and r.json()["state"] == "stopped"
                 recv_until(viewer, lambda m: m["type"] == "state" and m["state"] == "stopped")
@@ -694,12 +695,13 @@ def test_a_source_stops_and_starts_again_with_its_viewer_connected(live_server):
                 time.sleep(1.0)
                 info = http.get(f"/api/sources/{sid}").json()
                 assert info["frames"] == frames and info["state"] == "stopped" and info["viewers"] == 1
-                assert active_streams(live_server, "source") == 0
+                assert active_streams(live_server, "source") == running - 1
                 r = http.post(f"/api/sources/{sid}/start")
                 assert r.status_code == 200 and r.json()["state"] in ("connecting", "running")
                 msg, _ = recv_until(viewer, lambda m: m["type"] == "result")
                 assert msg["source"] == sid
                 assert wait_for(lambda: http.get(f"/api/sources/{sid}").json()["frames"] > frames)
+                assert active_streams(live_server, "source") == running
             assert http.post("/api/sources/nope/stop").status_code == 404
             assert http.post(f"/api/sources/{sid}/stop", headers={"Authorization": "Bearer wrong"}).status_code == 401
         finally:

@@ -42,7 +42,8 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
 
     ``params``: estimator parameters (see :data:`PARAM_NAMES`; unknown names are an error;
     ``joint_set`` defaults to the sequences' own). ``progress(done, total, stage)`` is called with
-    ``total = 1.0`` and the estimator's stage ("descriptors", "codebook", ..., "thresholds"); ``cancelled()`` returning true raises :class:`~.cancellation.Cancelled`.
+    ``total = 1.0`` and the estimator's stage ("descriptors", "codebook", ..., "thresholds"; a
+    ``progress(done, total)`` gets no stage); ``cancelled()`` returning true raises :class:`~.cancellation.Cancelled`.
     Raises ``ValueError`` for an empty training set, a requested label with no examples, etc."""
     params = dict(params or {})
     unknown = set(params) - set(PARAM_NAMES)
@@ -55,7 +56,7 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
         raise ValueError("empty training set: the sequences have no labelled segments")
     t0 = time.time()
     est = BagOfGesturelets(joint_set=js, **params)
-    cb = (lambda f, msg="": progress(float(f), 1.0, msg)) if progress else None
+    cb = _with_stage(progress) if progress else None
     est.fit(X, y, progress=cb, cancelled=cancelled)
     fps = sorted({float(s.fps) for s in seqs})
     training = {
@@ -69,6 +70,20 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
     }
     training["warnings"] = training_warnings(est, y)
     return GestureModel(estimator=est, name=name, training=training, metrics={})
+
+
+def _with_stage(progress: Callable) -> Callable[[float, str], None]:
+    """The estimator's ``say(fraction, stage)`` as ``progress(fraction, 1.0, stage)``, or without the
+    stage for a ``progress(done, total)`` that takes two arguments."""
+    import inspect
+
+    try:
+        inspect.signature(progress).bind(0.0, 1.0, "")
+    except TypeError:
+        return lambda f, msg="": progress(float(f), 1.0)
+    except ValueError:  # no signature (a builtin): call it as documented
+        pass
+    return lambda f, msg="": progress(float(f), 1.0, msg)
 
 
 def training_warnings(est: BagOfGesturelets, y: list[str]) -> list[str]:
