@@ -25,6 +25,10 @@ def test_what_plays_is_told_by_the_streams_not_the_name(tmp_path):
     assert browser_video(disguised) == "video/mp4"
     avi = make_avi(MP4, tmp_path / "clip.avi")
     assert probe(avi).codec == "mpeg4" and browser_video(avi) is None
+    from gesturelets.app.media import VideoInfo
+    assert VideoInfo("mp4", "vp9", "yuv420p", 640, 480).media_type == "video/mp4"   # what sports2d's demo is
+    assert VideoInfo("mp4", "h264", "yuv422p", 640, 480).media_type is None
+    assert VideoInfo("matroska", "h264", "yuv420p", 640, 480).media_type is None
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(b"not a video" * 100)
     assert browser_video(junk) is None

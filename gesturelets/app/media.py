@@ -1,7 +1,7 @@
 """Browser-playable copies of uploaded videos, so that the dashboard shows a clip's picture under its
 skeletons whatever it was recorded in.
 
-Chromium and Firefox play H.264 (4:2:0) in MP4 and VP8 / VP9 / AV1 in WebM; an AVI, a Matroska file
+Chromium and Firefox play H.264 (4:2:0), VP9 and AV1 in MP4 and VP8 / VP9 / AV1 in WebM; an AVI, a Matroska file
 with H.264, a QuickTime file of another codec or 4:2:2 H.264 plays in neither. :func:`browser_video`
 tells from the file's streams (not its name: an ``.avi`` may hold an MP4) whether the upload plays as
 it is; :func:`make_browser_copy` writes a VP9 WebM otherwise. The encoder is libvpx, from the FFmpeg
@@ -27,7 +27,7 @@ MAX_SIDE = 1280
 VP9_OPTIONS = {"deadline": "realtime", "cpu-used": "8", "row-mt": "1", "crf": "32", "b": "0"}
 #: (container family, codec) pairs both browsers play; PyAV names the MP4/QuickTime demuxer by its
 #: whole family ("mov,mp4,m4a,3gp,3g2,mj2") and Matroska/WebM as "matroska,webm"
-_PLAYABLE = {("mp4", "h264"): "video/mp4", ("mp4", "av1"): "video/mp4", ("webm", "vp8"): "video/webm",
+_PLAYABLE = {("mp4", "h264"): "video/mp4", ("mp4", "vp9"): "video/mp4", ("mp4", "av1"): "video/mp4", ("webm", "vp8"): "video/webm",
              ("webm", "vp9"): "video/webm", ("webm", "av1"): "video/webm"}
 _PLAYABLE_PIXELS = {"yuv420p", "yuvj420p"}
 
