@@ -6,14 +6,14 @@ import shutil
 
 from fastapi import APIRouter, HTTPException
 
-from gesturelets.app.deps import Auth, JobsDep, SettingsDep, StorageDep
+from gesturelets.app.deps import JobsDep, SettingsDep, StorageDep
 from gesturelets.app.jobs import JobSpec
 from gesturelets.app.schemas import TRAINING_PAPER_DEFAULTS, Job, TrainingDefaults, TrainingIn
 from gesturelets.app.storage import DatasetRecord, Storage, new_id
-from gesturelets.app.routers.common import errors
+from gesturelets.app.routers.common import PROTECTED, errors
 from gesturelets.app.routers.models import live_joint_set
 
-router = APIRouter(prefix="/api/training", tags=["training"])
+router = APIRouter(prefix="/api/training", tags=["training"], **PROTECTED)
 
 
 def labelled_clips(storage: Storage, dataset: DatasetRecord, split: str) -> list[dict]:
@@ -47,7 +47,7 @@ def training_defaults() -> TrainingDefaults:
                             paper={**measured, **{k: v for k, v in TRAINING_PAPER_DEFAULTS.items() if k in measured}})
 
 
-@router.post("", status_code=202, response_model=Job, dependencies=[Auth], responses=errors(401, 404, 409, 422),
+@router.post("", status_code=202, response_model=Job, responses=errors(401, 404, 409, 422),
              summary="Train a model on the dataset's train split")
 def start_training(body: TrainingIn, storage: StorageDep, jobs: JobsDep, settings: SettingsDep) -> Job:
     dataset = storage.get_dataset(body.dataset_id)
