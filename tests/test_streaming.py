@@ -1,10 +1,12 @@
 """Live streaming against the real server on 127.0.0.1 (uvicorn in a subprocess, real MoveNet on
 onnxruntime): /ws/stream with JPEG and skeleton frames, latest-frame-wins, errors that keep the
-stream, auth, a vanishing client, model switch, server-side sources with two viewers, and the
-reference client ``gesturelets stream-client``."""
+stream, auth, a vanishing client, model switch, several streams on the pose workers, a clean stop
+while streams run, server-side sources with two viewers, and the reference client
+``gesturelets stream-client``."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import re
 import socket
@@ -121,6 +123,11 @@ def test_jpeg_size_and_reduced_decode():
     assert image.shape[:2] == (180, 320)
     image, size = decode_frame(data, target=(640, 480))
     assert image.shape[:2] == (360, 640) and size == (1280, 720)
+    # portrait: the box is turned (240x320), so 1080x1920 fits at 1/6 -> decoded at 1/4 (270x480),
+    # not at 1/8 (135x240, which the model would have to enlarge)
+    tall = np.random.default_rng(1).integers(0, 255, (1920, 1080, 3), dtype=np.uint8)
+    image, size = decode_frame(cv2.imencode(".jpg", tall)[1].tobytes(), target=(320, 240))
+    assert size == (1080, 1920) and image.shape[:2] == (480, 270)
     png = cv2.imencode(".png", big[:100, :100])[1].tobytes()
     assert jpeg_size(png) is None
     image, size = decode_frame(png, target=(320, 240))
@@ -128,6 +135,21 @@ def test_jpeg_size_and_reduced_decode():
     for bad in (b"", b"\xff\xd8\xff\xe0garbage", b"hello"):
         with pytest.raises(FrameDecodeError):
             decode_frame(bad, target=(320, 240))
+
+
+def test_stream_client_shrinks_frames_into_the_box_turned_like_them():
+    from gesturelets.app.stream_client import _encode
+
+    def encoded(h: int, w: int, size) -> tuple[int, int]:
+        image = np.zeros((h, w, 3), dtype=np.uint8)
+        out = cv2.imdecode(np.frombuffer(_encode(image, size, 80), dtype=np.uint8), cv2.IMREAD_COLOR)
+        return out.shape[1], out.shape[0]
+
+    assert encoded(1080, 1920, (320, 240)) == (320, 180)
+    assert encoded(1920, 1080, (320, 240)) == (180, 320)  # portrait: 240x320, not 135x240
+    assert encoded(1920, 1080, (240, 320)) == (180, 320)  # the box names its sides, either order
+    assert encoded(200, 100, (320, 240)) == (100, 200)  # never enlarged
+    assert encoded(1920, 1080, None) == (1080, 1920)
 
 
 def test_latest_slot_replaces_and_counts():
@@ -150,6 +172,45 @@ def test_latest_slot_replaces_and_counts():
         assert await slot.get() is None
         assert slot.put({"n": 5, "events": []}) is False
     asyncio.run(main())
+
+
+def test_pose_workers_and_their_sessions_threads(monkeypatch):
+    """GESTURE_STREAM_WORKERS workers (default one per core); while frames wait for a worker, the pose
+    sessions have the cores divided among the workers as threads, otherwise the default sessions';
+    GESTURE_INTRA_OP_THREADS sets both (one session)."""
+    from gesturelets.app.settings import Settings
+    from gesturelets.app.streaming.service import StreamService
+    from gesturelets.inference.sessions import cpu_cores
+
+    def threads(model) -> int:
+        return model.session.get_session_options().intra_op_num_threads
+
+    monkeypatch.delenv("GESTURE_INTRA_OP_THREADS", raising=False)
+    monkeypatch.delenv("GESTURE_STREAM_WORKERS", raising=False)
+    services = []
+
+    def service(**kw) -> StreamService:
+        services.append(StreamService(Settings(), **kw))
+        return services[-1]
+
+    try:
+        assert service().workers == cpu_cores()
+        monkeypatch.setenv("GESTURE_STREAM_WORKERS", "3")
+        assert service().workers == services[-1].scheduler.workers == 3
+        svc = service(workers=2)
+        shared, wide = svc.pose_model("movenet", crowded=True), svc.pose_model("movenet")
+        assert threads(shared) == svc.pose_threads(crowded=True) == max(1, cpu_cores() // 2)
+        assert threads(wide) == svc.pose_threads() == max(threads(shared), min(4, cpu_cores()))
+        assert (shared is wide) == (threads(shared) == threads(wide))
+        monkeypatch.setenv("GESTURE_INTRA_OP_THREADS", "3")
+        pinned = service(workers=2)
+        assert pinned.pose_threads() == pinned.pose_threads(crowded=True) == 3
+        assert pinned.pose_model("movenet") is pinned.pose_model("movenet", crowded=True)
+        assert threads(pinned.pose_model("movenet")) == 3
+    finally:
+        for svc in services:
+            svc.scheduler.close()
+            svc.pool.shutdown()
 
 
 def test_websocket_md_examples_are_valid_messages():
@@ -536,6 +597,71 @@ def test_url_source_that_ends_is_reconnected(live_server, http_stream_url):
             assert info["state"] in ("running", "retrying", "connecting") and (info["width"], info["height"]) == (640, 480)
         finally:
             http.delete(f"/api/sources/{sid}")
+
+
+# ---------------------------------------------------------------------------------------------
+# several streams on the pose workers
+
+
+def worker_frames(server) -> dict[str, float]:
+    response = httpx.get(server.base_url + "/metrics", headers=server.headers, timeout=10)
+    assert response.status_code == 200, response.text
+    text = response.text
+    return {w: float(v) for w, v in re.findall(r'^gesturelets_pose_worker_frames_total\{worker="(\d+)"\} '
+                                               r'([0-9.e+-]+)$', text, re.M)}
+
+
+def test_streams_share_the_pose_workers_each_in_order_none_twice(server_factory, jpeg_frames):
+    """Two pose workers, four streams flooding at once: each stream's results come in order, every
+    frame is answered once or counted dropped, both workers ran frames, and the workers ran exactly
+    the frames answered (none twice). A fifth stream sending one frame at a time meanwhile gets
+    every frame answered and none dropped: no stream waits behind another's backlog."""
+    srv = server_factory(GESTURE_STREAM_WORKERS="2")
+    n = 40
+    with contextlib.ExitStack() as stack:
+        socks = [stack.enter_context(ws(srv)) for _ in range(4)]
+        for sock in socks:
+            assert hello(sock)["type"] == "ready"
+        with ws(srv) as paced:
+            hello(paced)
+            for i in range(n):
+                for sock in socks:
+                    send_frame(sock, i, jpeg_frames[i % len(jpeg_frames)])
+            for i in range(8):
+                send_frame(paced, i, jpeg_frames[i])
+                msg, _ = recv_until(paced, lambda m: m["type"] in ("result", "error"))
+                assert msg["type"] == "result" and msg["frame_id"] == i and msg["dropped"] == 0, msg
+            total = 8
+            for sock in socks:
+                last, before = recv_until(sock, lambda m: m["type"] == "result" and m["frame_id"] == n - 1)
+                assert not [m for m in before if m["type"] == "error" and not m.get("warning")], before
+                ids = [m["frame_id"] for m in before if m["type"] == "result"] + [last["frame_id"]]
+                assert ids == sorted(set(ids)), ids
+                assert last["dropped"] + len(ids) == n
+                total += len(ids)
+    per_worker = worker_frames(srv)
+    assert set(per_worker) == {"0", "1"} and min(per_worker.values()) > 0, per_worker
+    assert sum(per_worker.values()) == total
+
+
+def test_server_stops_cleanly_while_streams_run(server_factory, jpeg_frames):
+    srv = server_factory(GESTURE_STREAM_WORKERS="2")
+    with contextlib.ExitStack() as stack:
+        socks = [stack.enter_context(ws(srv)) for _ in range(3)]
+        for sock in socks:
+            hello(sock)
+        for i in range(20):
+            for sock in socks:
+                send_frame(sock, i, jpeg_frames[i])
+        for sock in socks:
+            recv_until(sock, lambda m: m["type"] == "result")  # frames are being processed
+        srv.stop()
+        assert srv.process.returncode == 0, srv.log_tail()
+        assert "Traceback" not in srv.log_tail(100_000), srv.log_tail()
+        for sock in socks:
+            with pytest.raises(ConnectionClosed):
+                while True:
+                    sock.recv(timeout=TIMEOUT)
 
 
 # ---------------------------------------------------------------------------------------------
