@@ -828,6 +828,14 @@ def test_a_source_stops_and_starts_again_with_its_viewer_connected(live_server):
                 assert msg["source"] == sid
                 assert wait_for(lambda: http.get(f"/api/sources/{sid}").json()["frames"] > frames)
                 assert active_streams(live_server, "source") == running
+                for _ in range(3):   # at once, while a frame may be on a pose worker: it finishes first
+                    assert http.post(f"/api/sources/{sid}/stop").json()["state"] == "stopped"
+                    assert http.post(f"/api/sources/{sid}/start").status_code == 200
+                frames = http.get(f"/api/sources/{sid}").json()["frames"]
+                assert wait_for(lambda: http.get(f"/api/sources/{sid}").json()["frames"] > frames + 5)
+                info = http.get(f"/api/sources/{sid}").json()
+                assert info["state"] == "running" and info["error"] is None, info
+                assert active_streams(live_server, "source") == running
             assert http.post("/api/sources/nope/stop").status_code == 404
             assert http.post(f"/api/sources/{sid}/stop", headers={"Authorization": "Bearer wrong"}).status_code == 401
         finally:

@@ -47,6 +47,8 @@ MAX_SOURCES = 16
 #: server-side sources: reconnect backoff (seconds), doubled after every failed attempt
 BACKOFF_INITIAL_S = 0.5
 BACKOFF_MAX_S = 30.0
+#: how long a halt waits for the frame a pose worker is running to finish before it cancels the loop
+HALT_WAIT_S = 5.0
 
 #: what a camera speaks; FFmpeg's other protocols (tcp, udp, file, concat, ...) can listen or read files
 URL_SCHEMES = ("rtsp", "rtsps", "http", "https")
@@ -297,7 +299,11 @@ class SourceRunner:
             self.state = "stopped"
         self.slot.close()
         if self._task is not None:
-            self._task.cancel()
+            # the closed slot ends the processing loop once a frame already on a pose worker is done: a
+            # start right after must not run a second frame through the same processor alongside it
+            done, _ = await asyncio.wait({self._task}, timeout=HALT_WAIT_S)
+            if not done:
+                self._task.cancel()
             await asyncio.gather(self._task, return_exceptions=True)
         metrics.ACTIVE_STREAMS.labels(kind="source").dec()
         if self.viewers:
