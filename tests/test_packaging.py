@@ -105,3 +105,13 @@ def test_user_documentation_needs_nothing_outside_the_clone():
         assert "DESIGN.md" not in text, doc.name
         for ref in re.findall(r"`(docs/[\w.-]+\.md)`", text):
             assert (repo / ref).is_file(), (doc.name, ref)
+
+
+def test_the_readme_names_the_settings_a_streaming_client_meets():
+    from gesturelets.app.settings import Settings
+
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    for name in ("api_token", "ws_max_message_bytes", "max_frame_pixels", "stream_workers"):
+        assert name in Settings.model_fields, name   # a renamed setting fails here, not silently in the README
+        assert f"`GESTURE_{name.upper()}`" in text, name
+    assert "`GESTURE_INTRA_OP_THREADS`" in text
