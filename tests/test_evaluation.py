@@ -184,6 +184,11 @@ def test_test_data_that_shares_no_gesture_with_the_model_is_refused(model):
             evaluate(model, clips)
 
 
+def _others(res):
+    """The warnings besides the few-test-examples one (these tests evaluate a handful of clips)."""
+    return [w for w in res["warnings"] if not w.startswith("few test examples")]
+
+
 def test_labels_the_model_does_not_know_are_left_out_and_named(model):
     clips = _renamed(generate_clips(4, seed=32, labels=LABELS), {"clapping": "hand clap"})
     res = evaluate_recognition(model, clips)
@@ -191,22 +196,31 @@ def test_labels_the_model_does_not_know_are_left_out_and_named(model):
     assert res["examples"] == 8 and res["skipped"] == 4
     assert set(res["per_class"]) <= {"waving", "neutral"} and res["confusion"]["matrix"][0] == [0, 0, 0]
     assert res["unknown_labels"] == {"hand clap": 4} and res["shared_labels"] == ["waving"]
-    assert len(res["warnings"]) == 1 and "hand clap (4)" in res["warnings"][0]
+    assert len(_others(res)) == 1 and "hand clap (4)" in res["warnings"][0]
     streams = evaluate_streams(model, clips, repeats=2)
     assert list(streams["per_class"]) == ["waving"] and streams["unknown_labels"] == {"hand clap": 4}
     assert "negative time" in streams["warnings"][0]
     # the neutral and distractor labels are the neutral class: no warning for them
     quiet = _renamed(generate_clips(2, seed=33, labels=LABELS), {"clapping": "other:pointing"})
-    assert evaluate_recognition(model, quiet)["warnings"] == []
+    assert _others(evaluate_recognition(model, quiet)) == []
 
 
 def test_test_data_of_another_joint_set_is_scored_with_a_warning(model):
     clips = generate_clips(2, seed=34, labels=LABELS, joint_set="openpose18")
     for evaluate in (evaluate_recognition, evaluate_continuous):
         res = evaluate(model, clips)
-        assert len(res["warnings"]) == 1
+        assert len(_others(res)) == 1
         assert "trained on coco17 joints, the test data has openpose18 joints" in res["warnings"][0]
-    assert evaluate_recognition(model, generate_clips(2, seed=34, labels=LABELS))["warnings"] == []
+    assert _others(evaluate_recognition(model, generate_clips(2, seed=34, labels=LABELS))) == []
+
+
+def test_a_rate_of_few_test_examples_is_flagged(model):
+    """Two test segments of a gesture give a rate of 0, 50 or 100 %: said so, next to the figure."""
+    few = evaluate_recognition(model, generate_clips(2, seed=35, labels=LABELS))
+    assert [w for w in few["warnings"] if w.startswith("few test examples")] == [
+        few["warnings"][-1]] and "clapping (2), waving (2)" in few["warnings"][-1]
+    many = evaluate_recognition(model, generate_clips(10, seed=35, labels=LABELS))
+    assert many["warnings"] == []
 
 
 def test_plot_pies_paint_each_rate_in_the_dashboards_colour(tmp_path):

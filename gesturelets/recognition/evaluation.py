@@ -78,6 +78,10 @@ def joint_set_warnings(est, joint_sets) -> list[str]:
             f"(the live service detects nothing when the camera's joint set lacks {own}'s joints)"]
 
 
+#: test segments of a gesture below which its figures get a warning (as training's FEW_EXAMPLES)
+FEW_TEST_EXAMPLES = 10
+
+
 class LabelCheck:
     """How a model's classes meet the test data's labels: ``mapped(label)`` is the class a test label
     is scored as (None: left out), ``unknown`` counts the segments of labels the model does not know
@@ -110,6 +114,13 @@ class LabelCheck:
                 f"only the gestures both share are scored ({', '.join(self.shared)}): the recognition accuracy "
                 f"leaves them out, streams count them as negative time. If they are the model's gestures under "
                 f"other names, relabel them")
+
+        few = [f"{l} ({counts[l]})" for l in self.shared if counts[l] < FEW_TEST_EXAMPLES]
+        if few:
+            self.warnings.append(
+                f"few test examples: {', '.join(few)}; a rate measured on fewer than {FEW_TEST_EXAMPLES} "
+                f"segments of a gesture says little (one segment more or less moves it by 10 points or "
+                f"more): label more test clips, of several people")
 
     def mapped(self, label: str, unknown_as_negative: bool) -> str | None:
         """The class ``label`` is scored as; None: no class (negative time in streams, left out of the

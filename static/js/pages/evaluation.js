@@ -216,7 +216,7 @@ export async function mount(root, params) {
       clear(view);
       view.append(h("div", { class: "row" }, h("h2", { style: { margin: 0 } }, `${nameOf(models, ev.model_id)} on ${nameOf(datasets, ev.dataset_id)}`), badge(ev.protocol), badge(ev.state),
         h("span", { class: "spacer" }), h("a", { class: "small", href: `#/evaluation/${encodeURIComponent(ev.id)}`, title: "a link to this result" },
-          `${ev.id}${ev.params && ev.params.repeats ? ` · ${ev.params.repeats} repeats` : ""}`)));
+          `${ev.id}${ev.protocol === "streams" && ev.params && ev.params.repeats ? ` · ${ev.params.repeats} repeats` : ""}`)));
       if (ev.state === "failed") view.append(h("div", { class: "msg error" }, ev.error || "evaluation failed"));
       else if (!FINISHED.has(ev.state)) view.append(h("div", { class: "muted" }, "Still running…"));
       else view.append(renderResult(ev, charts));
