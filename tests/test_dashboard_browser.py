@@ -69,6 +69,7 @@ def page(browser, server):
     # the dashboard must live within its Content-Security-Policy (Chromium reports a violation on the console)
     pg.on("console", lambda m: errors.append(f"CSP: {m.text}") if "Content Security Policy" in m.text else None)
     pg.server = server
+    pg.errors = errors
     pg.goto_hash = lambda h: pg.goto(f"{server.base_url}/#/{h}")
     yield pg
     ctx.close()
@@ -617,6 +618,11 @@ def test_api_docs_render_with_no_network(page):
     expect(page.locator("h1", has_text="gesturelets")).to_be_visible(timeout=30_000)
     expect(page.locator("redoc")).to_contain_text("/api/clips")
     shot(page, "api-redoc")
+    # ReDoc's "powered by" logo is the one thing its bundle fetches from outside; the dashboard's
+    # Content-Security-Policy blocks it (Chromium says so on the console) and ReDoc hides the image
+    logo = "https://cdn.redoc.ly/redoc/logo-mini.svg"
+    page.errors[:] = [e for e in page.errors if not (e.startswith("CSP: ") and f"'{logo}'" in e)]
+    outside[:] = [u for u in outside if u != logo]
     assert not outside, outside
 
 
@@ -761,6 +767,11 @@ def test_models_show_joints_and_training_data_and_refuse_one_the_camera_cannot_f
     expect(row.get_by_role("button", name="Activate anyway")).to_be_visible()
     row.click()
     expect(page.locator("[data-testid=live-problem]")).to_contain_text("lack neck")
+    page.locator("tr[data-model]", has_text="default").click()   # no live problem, no warnings: nothing says "null"
+    expect(page.locator(".model-detail h2")).to_have_text("default")
+    assert page.locator(".model-detail").evaluate(
+        "d => [...d.childNodes].filter(n => n.nodeType === 3 && n.textContent.trim() === 'null').length") == 0
+    row.click()
     shot(page, "models-not-live")
     with api(srv) as http:
         assert http.get("/api/info").json()["active_model_name"] != "openpose model"
@@ -832,7 +843,9 @@ def test_dataset_builder_filters_ticks_in_bulk_and_adds_keeping_the_split(page):
             {"clip_id": first[0]["id"], "split": "test"}, {"clip_id": first[1]["id"], "split": "train"}]}).json()
     page.goto_hash("training")
     select_by_text(page, "select[name=dataset]", "bulk set")
+    expect(page.locator("[data-testid=builder-count]")).to_contain_text(" shown of ")   # the clips are listed
     page.get_by_role("button", name="Untick shown").click()
+    expect(page.locator("[data-testid=builder-count]")).to_contain_text("· 0 ticked")
     page.fill("input[aria-label='filter clips']", "bulk-b")
     expect(page.locator("[data-testid=builder-count]")).to_contain_text("4 shown")
     expect(page.locator("tr[data-clip-id]:visible", has_text="bulk-a")).to_have_count(0)

@@ -43,7 +43,8 @@ export async function mount(root) {
     selected = m.id;
     for (const tr of body.querySelectorAll("tr[data-model]")) tr.classList.toggle("selected", tr.dataset.model === String(m.id));
     clear(detail);
-    detail.append(h("div", { class: "row" }, h("h2", { style: { margin: 0 } }, m.name || m.id), m.active ? badge("active") : null, badge(m.origin || "model")),
+    // append() writes a null as the text "null": leave out the parts a model does not have
+    detail.append(...[h("div", { class: "row" }, h("h2", { style: { margin: 0 } }, m.name || m.id), m.active ? badge("active") : null, badge(m.origin || "model")),
       h("div", { class: "small muted", style: { margin: "4px 0 10px" } }, `${m.id} · ${m.joint_set || ""} · ${fmtDate(m.created_at)}`),
       m.live_problem ? h("div", { class: "msg warn", "data-testid": "live-problem" }, `Cannot run on the camera: ${m.live_problem}.`) : null,
       h("h3", {}, "Labels"), h("div", {}, (m.labels || []).join(", ") || "—"),
@@ -53,7 +54,7 @@ export async function mount(root) {
       h("h3", {}, "Parameters"), kv(m.params),
       h("h3", {}, "Training summary"), kv(m.summary),
       Object.keys(m.metrics || {}).length ? [h("h3", {}, "Metrics"), kv(m.metrics)] : null,
-      h("div", { class: "row", style: { marginTop: "12px" } }, h("a", { class: "btn", href: `#/evaluation/${encodeURIComponent(m.id)}` }, "Evaluate →")));
+      h("div", { class: "row", style: { marginTop: "12px" } }, h("a", { class: "btn", href: `#/evaluation/${encodeURIComponent(m.id)}` }, "Evaluate →"))].flat().filter(Boolean));
   };
 
   const load = async () => {
