@@ -162,6 +162,23 @@ def test_the_token_stays_out_of_the_log(server_factory):
     log = srv.log_tail(200_000)
     assert "token=***" in log and "/ws/jobs" in log
     assert TOKEN not in log
+    assert "Logging error" not in log   # the access lines themselves, not a formatter's traceback quoting them
+
+
+def test_redacted_access_lines_keep_uvicorns_format():
+    """uvicorn's access formatter unpacks the record's five arguments: the filter blanks them one by
+    one (flattening them into the message made every such line a 'Logging error' traceback)."""
+    import logging
+
+    from uvicorn.logging import AccessFormatter
+
+    from gesturelets.app.security import RedactSecrets
+
+    record = logging.LogRecord("uvicorn.access", logging.INFO, __file__, 1, '%s - "%s %s HTTP/%s" %d',
+                               ("127.0.0.1:5", "GET", "/api/clips/c1/video?exp=9&sig=SECRET", "1.1", 206), None)
+    assert RedactSecrets().filter(record)
+    line = AccessFormatter("%(client_addr)s - %(request_line)s %(status_code)s", use_colors=False).format(record)
+    assert line == '127.0.0.1:5 - GET /api/clips/c1/video?exp=9&sig=*** HTTP/1.1 206 Partial Content'
 
 
 def test_half_open_connections_are_closed(server_factory):

@@ -398,8 +398,12 @@ class RedactSecrets(logging.Filter):
         except Exception:  # noqa: BLE001 - a malformed record is not ours to fix
             return True
         if "token=" in text or "sig=" in text:
-            record.msg = self.PATTERN.sub(r"\1***", text)
-            record.args = ()
+            if isinstance(record.args, tuple) and record.args:
+                # uvicorn's access formatter unpacks the five arguments itself: blank them one by one
+                record.args = tuple(self.PATTERN.sub(r"\1***", a) if isinstance(a, str) else a for a in record.args)
+            else:
+                record.msg = self.PATTERN.sub(r"\1***", text)
+                record.args = ()
         return True
 
 
