@@ -23,13 +23,13 @@ from typing import Callable, Iterable, Mapping
 import numpy as np
 
 from gesturelets.recognition.estimator import BagOfGesturelets
-from gesturelets.recognition.model_io import GestureModel
+from gesturelets.recognition.model_io import GestureModel, live_defaults_of
 from gesturelets.recognition.online import Detection, OnlineDetector
 from gesturelets.skeletons.joints import get_joint_set, joint_order, to_canonical
 from gesturelets.skeletons.sequence_file import SkeletonSequence
 
-__all__ = ["TRACK_TIMEOUT_FRAMES", "LiveDetector", "PoseMapping", "detect_sequence", "estimator_of",
-           "model_joint_set", "model_labels", "recording_reader", "stream_mapping"]
+__all__ = ["TRACK_TIMEOUT_FRAMES", "LiveDetector", "live_settings", "PoseMapping", "detect_sequence", "estimator_of",
+           "live_problem", "model_joint_set", "model_labels", "recording_reader", "stream_mapping"]
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +87,17 @@ def stream_mapping(source: str, target: str) -> PoseMapping | None:
     return None if order is None else PoseMapping(source, order=order)
 
 
+def live_problem(model_joint_set: str, stream_joint_set: str) -> str | None:
+    """Why a model of ``model_joint_set`` cannot detect anything on a stream of ``stream_joint_set``
+    poses (what :class:`LiveDetector` would warn about); None when it can."""
+    if stream_mapping(stream_joint_set, model_joint_set) is not None:
+        return None
+    model_js, stream_js = get_joint_set(model_joint_set), get_joint_set(stream_joint_set)
+    missing = [j for j in model_js.joints if j not in stream_js.joints]
+    return (f"the model reads {model_js.name} joints and the live poses are {stream_js.name}, which lack "
+            f"{', '.join(missing[:4])}{' and more' if len(missing) > 4 else ''}: it would detect no gesture")
+
+
 def recording_reader(model: GestureModel | BagOfGesturelets,
                      joint_sets: Iterable[str]) -> tuple[BagOfGesturelets, bool]:
     """The estimator that reads recordings of ``joint_sets``, and whether their poses go through the
@@ -96,6 +107,16 @@ def recording_reader(model: GestureModel | BagOfGesturelets,
     canonical = bool(set(joint_sets) - {est.joint_set})
     return (est.with_joint_set("canonical") if canonical else est), canonical
 
+
+def live_settings(model, min_probability: float | None = None, min_probabilities: Mapping[str, float] | None = None,
+                  refractory_s: float | None = None) -> tuple[float, dict[str, float], float]:
+    """(minimum probability, per-gesture minimums, refractory seconds): those given, the model's own
+    (``model.json`` ``live_defaults``) for each one that is None."""
+    own = live_defaults_of(model)
+    per = own["min_probabilities"] if min_probabilities is None else min_probabilities
+    return (float(own["min_probability"] if min_probability is None else min_probability),
+            {str(k): float(v) for k, v in per.items()},
+            max(0.0, float(own["refractory_s"] if refractory_s is None else refractory_s)))
 
 class LiveDetector:
     """The online detector of one stream of tracked people, across gesture-model switches.
@@ -107,9 +128,13 @@ class LiveDetector:
     with the next update instead of being lost. ``warn`` receives what the stream's client should
     be told (each message once). Not thread-safe: one call at a time.
 
-    A model with its own frame rate re-times every track to it (:mod:`.frame_rate`) by the frames'
-    ``time`` given to :meth:`update` (a live stream's timestamps, so dropped frames keep their place
-    in time), else ``frame_index / fps``.
+    What is reported (:meth:`set_model`): the gestures in ``labels``, each event at least
+    ``min_probability`` likely (or its gesture's own minimum in ``min_probabilities``), and, with a
+    ``refractory_s`` above 0, no second event of one gesture for one person (track) within that
+    many seconds of the last one sent. Seconds are the frames' ``time`` given to :meth:`update`
+    (a clock that goes back, a looping file, starts the wait again), else ``frame_index / fps``.
+    A model with its own frame rate re-times every track to it (:mod:`.frame_rate`) by the same
+    times (a live stream's timestamps, so dropped frames keep their place in time).
     """
 
     def __init__(self, track_timeout: int = TRACK_TIMEOUT_FRAMES,
@@ -123,25 +148,54 @@ class LiveDetector:
         self._mappings: dict[str, PoseMapping | None] = {}
         self._last_seen: dict[int, int] = {}
         self._carried: list[Detection] = []
+        self._min_p = 0.0                      # the minimum probability of gestures not in _min_per
+        self._min_per: dict[str, float] = {}   # gesture -> its own minimum
+        self._filter_p = False                 # some minimum lies above the detector's own
+        self.refractory_s = 0.0                # off until set_model gives the stream's or the model's
+        self._last_sent: dict[tuple[int, str], float] = {}  # (track, label) -> time of its last event
+        self._now = 0.0
 
     def set_model(self, model: GestureModel | BagOfGesturelets | None, labels: list[str] | None = None,
-                  min_probability: float | None = None) -> None:
+                  min_probability: float | None = None, min_probabilities: Mapping[str, float] | None = None,
+                  refractory_s: float | None = None) -> None:
         """Detect with ``model`` from the next update on (None, or ``labels`` empty: detect nothing);
         ``labels`` restricts the gestures reported (ValueError for one the model does not know);
-        ``min_probability`` None: the model's own (``model.json`` ``live_defaults``)."""
+        ``min_probabilities`` (gesture -> minimum) overrides ``min_probability`` per gesture;
+        ``refractory_s`` (seconds, 0: off) per person and gesture. Each of the three None: the
+        model's own (``model.json`` ``live_defaults``)."""
         if self.detector is not None:
             self._carried += self.detector.flush()
         self.detector = None
+        self._min_p, self._min_per, self.refractory_s = live_settings(model, min_probability, min_probabilities,
+                                                                      refractory_s)
         if model is None or (labels is not None and not labels):
             return
         est = estimator_of(model)
-        if min_probability is None:
-            from gesturelets.recognition.model_io import live_defaults_of
-            min_probability = live_defaults_of(model)["min_probability"]
-        self.detector = OnlineDetector(est, labels=labels, min_probability=min_probability, source_fps=self.fps)
+        # the detector drops what is below every minimum; the higher ones filter after it
+        floor = min([self._min_p, *self._min_per.values()])
+        self._filter_p = floor < max([self._min_p, *self._min_per.values()])
+        self.detector = OnlineDetector(est, labels=labels, min_probability=floor, source_fps=self.fps)
         self._target = model_joint_set(est)
         self._mappings.clear()
         self._last_seen.clear()
+
+    def _admit(self, found: list[Detection]) -> list[Detection]:
+        """The events that pass the per-gesture minimum probabilities and the refractory time."""
+        if not found or (not self._filter_p and not self.refractory_s):
+            return found
+        out = []
+        now, wait = self._now, self.refractory_s
+        for d in found:
+            if self._filter_p and d.probability < self._min_per.get(d.label, self._min_p):
+                continue
+            if wait:
+                key = (int(d.track), d.label)
+                last = self._last_sent.get(key)
+                if last is not None and 0.0 <= now - last < wait:
+                    continue
+                self._last_sent[key] = now
+            out.append(d)
+        return out
 
     def reset(self) -> None:
         """Forget every track (the tracker started again: its ids will be reused)."""
@@ -161,6 +215,11 @@ class LiveDetector:
         Returns the detections emitted now (those carried over a model switch and those of dropped
         tracks first)."""
         index = int(frame_index)
+        self._now = index / self.fps if time is None else float(time)
+        return self._admit(self._update(index, poses, joint_set, ended))
+
+    def _update(self, index: int, poses: Mapping[int, np.ndarray], joint_set: str,
+                ended: Iterable[int]) -> list[Detection]:
         seen = self._last_seen
         for t in poses:
             seen[int(t)] = index
@@ -199,13 +258,13 @@ class LiveDetector:
             self._last_seen.pop(int(t), None)
             if self.detector is not None:
                 out += self.detector.drop_track(int(t))
-        return out
+        return self._admit(out)
 
     def flush(self) -> list[Detection]:
         """End of stream: every track's last detections (and any carried over a model switch)."""
         out, self._carried = self._carried, []
         self._last_seen.clear()
-        return out + (self.detector.flush() if self.detector is not None else [])
+        return self._admit(out + (self.detector.flush() if self.detector is not None else []))
 
     def _warn_once(self, message: str) -> None:
         if message not in self._warned:
@@ -214,12 +273,13 @@ class LiveDetector:
 
 
 def detect_sequence(model: GestureModel | BagOfGesturelets, seq: SkeletonSequence, labels: list[str] | None = None,
-                    min_probability: float = 0.0) -> list[Detection]:
+                    min_probability: float | None = None, min_probabilities: Mapping[str, float] | None = None,
+                    refractory_s: float | None = None) -> list[Detection]:
     """Run the online detector frame by frame over every track of ``seq``, each track dropped at its
-    last frame (its gesture ends with it)."""
+    last frame (its gesture ends with it); seconds are frames over ``seq.fps``."""
     est, canonical = recording_reader(model, [seq.joint_set])
     live = LiveDetector(fps=seq.fps or 30.0)
-    live.set_model(est, labels, min_probability)
+    live.set_model(est, labels, *live_settings(model, min_probability, min_probabilities, refractory_s))
     tracks = [(t.id, t.start, to_canonical(t.keypoints, seq.joint_set) if canonical else t.keypoints)
               for t in seq.tracks]
     last_frame: dict[int, list[int]] = {}

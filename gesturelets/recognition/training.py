@@ -19,7 +19,8 @@ from gesturelets.recognition.estimator import BagOfGesturelets, is_negative_labe
 from gesturelets.recognition.model_io import GestureModel
 from gesturelets.skeletons.sequence_file import SkeletonSequence
 
-__all__ = ["train_model", "examples_from_sequences", "PARAM_NAMES", "BUDGET_HOLDOUT_EVERY", "MIN_MINED_FRAMES"]
+__all__ = ["train_model", "examples_from_sequences", "training_warnings", "PARAM_NAMES", "FEW_EXAMPLES",
+           "UNBALANCED_RATIO", "BUDGET_HOLDOUT_EVERY", "MIN_MINED_FRAMES"]
 
 PARAM_NAMES = tuple(BagOfGesturelets().get_params())
 #: with a false-alarm budget, every this-many-th recording group (subject) of the negative material is
@@ -28,6 +29,12 @@ PARAM_NAMES = tuple(BagOfGesturelets().get_params())
 BUDGET_HOLDOUT_EVERY = 4
 #: a mined window shorter than this is left out (too short to describe a motion)
 MIN_MINED_FRAMES = 4
+#: a gesture with fewer training examples than this gets a warning: on MSR Action3D (about 15 takes
+#: of 5 people a gesture) and the synthetic sets (25-150 clips a gesture) the detector learned each
+#: gesture; a handful of clips of one person gives thresholds and words of that person only
+FEW_EXAMPLES = 10
+#: the most examples of one gesture over the fewest of another before the set is called unbalanced
+UNBALANCED_RATIO = 5.0
 
 
 def _target_joint_set(seqs, joint_set: str | None) -> str:
@@ -61,8 +68,9 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
     """Fit a :class:`BagOfGesturelets` on the labelled segments of ``sequences``.
 
     ``params``: estimator parameters (see :data:`PARAM_NAMES`; unknown names are an error;
-    ``joint_set`` defaults to the sequences' own). ``progress(done, total)`` is called with
-    ``total = 1.0``; ``cancelled()`` returning true raises :class:`~.cancellation.Cancelled`.
+    ``joint_set`` defaults to the sequences' own). ``progress(done, total, stage)`` is called with
+    ``total = 1.0`` and the estimator's stage ("descriptors", "codebook", ..., "thresholds"; a
+    ``progress(done, total)`` gets no stage); ``cancelled()`` returning true raises :class:`~.cancellation.Cancelled`.
 
     Negative time — of ``negatives`` (continuous recordings: their time outside every target
     segment; their target segments are not used) and of every sequence of ``sequences`` marked
@@ -129,9 +137,11 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
     fits = rounds + 1
     t0 = time.time()
 
+    staged = _with_stage(progress) if progress else None
+
     def fit(k: int) -> BagOfGesturelets:
         est = BagOfGesturelets(joint_set=js, **params)
-        cb = (lambda f, msg="": progress((k + 0.95 * float(f)) / fits, 1.0)) if progress else None
+        cb = (lambda f, msg="": staged((k + 0.95 * float(f)) / fits, msg)) if staged else None
         return est.fit(X, y, progress=cb, cancelled=cancelled)
 
     est = fit(0)
@@ -166,8 +176,8 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
                                    float(max_false_per_minute), cancelled=cancelled)
         budget["held_out"] = sorted(held) if held else "none (fewer subjects than the hold-out needs): measured " \
                                                        "on the negative time the model learnt from"
-    if progress:
-        progress(1.0, 1.0)
+    if staged:
+        staged(1.0, "done")
     training = {
         "sequences": len(seqs), "examples": len(X), "frames": int(sum(len(x) for x in X)),
         "per_label": dict(sorted(Counter(y).items())), "joint_set": js,
@@ -185,4 +195,48 @@ def train_model(sequences: Iterable[SkeletonSequence], params: dict | None = Non
         training["hard_negative_mining"] = {"rounds": rounds, "mined_per_round": mined}
     if budget is not None:
         training["false_alarm_budget"] = budget
+    training["warnings"] = training_warnings(est, y)
     return GestureModel(estimator=est, name=name, training=training, metrics={})
+
+
+def _with_stage(progress: Callable) -> Callable[[float, str], None]:
+    """The estimator's ``say(fraction, stage)`` as ``progress(fraction, 1.0, stage)``, or without the
+    stage for a ``progress(done, total)`` that takes two arguments."""
+    import inspect
+
+    try:
+        inspect.signature(progress).bind(0.0, 1.0, "")
+    except TypeError:
+        return lambda f, msg="": progress(float(f), 1.0)
+    except ValueError:  # no signature (a builtin): call it as documented
+        pass
+    return lambda f, msg="": progress(float(f), 1.0, msg)
+
+
+def training_warnings(est: BagOfGesturelets, y: list[str]) -> list[str]:
+    """What is missing from a training set that trained anyway: gestures with few examples, a
+    codebook smaller than asked, a neutral variant without neutral examples, unbalanced gestures."""
+    out = []
+    counts = Counter(map(str, y))
+    neutral = str(est.classes_[est.neutral_index_]) if est.neutral_index_ >= 0 else None
+    gestures = [str(c) for c in est.classes_ if str(c) != neutral]
+    few = [f"{g} ({counts.get(g, 0)})" for g in gestures if counts.get(g, 0) < FEW_EXAMPLES]
+    if few:
+        out.append(f"few training examples: {', '.join(few)}; a gesture needs {FEW_EXAMPLES} or more labelled "
+                   f"clips, of several people, for thresholds that hold on people the model has not seen")
+    asked, got = int(est.codebook_size), int(est.codebook_.size)
+    if got < asked:
+        out.append(f"the codebook has {got} words, not the {asked} asked: the training clips hold only "
+                   f"{est.training_summary_.get('descriptors', got)} distinct poses; label more (or longer) "
+                   f"clips, or ask for fewer words")
+    if est.variant == "neutral" and neutral is None:
+        out.append(f"variant 'neutral' without {est.neutral_label!r} examples: the model has no neutral class, so "
+                   f"nothing resets the detectors between gestures; label some standing-still stretches "
+                   f"{est.neutral_label!r} (or train the 'vanilla' variant)")
+    if len(gestures) > 1:
+        most = max(gestures, key=lambda g: counts.get(g, 0))
+        least = min(gestures, key=lambda g: counts.get(g, 0))
+        if counts.get(least, 0) and counts[most] / counts[least] > UNBALANCED_RATIO:
+            out.append(f"unbalanced gestures: {most} has {counts[most]} examples, {least} {counts[least]}; the "
+                       f"rarer ones are found less often")
+    return out

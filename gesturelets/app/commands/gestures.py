@@ -156,6 +156,8 @@ def _train(args) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     save_model(model, args.out)
+    for w in model.training.get("warnings") or ():
+        print(f"warning: {w}", file=sys.stderr)
     print(json.dumps({"model": str(args.out), "labels": model.labels, "joint_set": model.joint_set,
                       "training": model.training, "metrics": model.metrics}))
     return 0
@@ -164,14 +166,26 @@ def _train(args) -> int:
 # --- detect ----------------------------------------------------------------------------------
 
 def _detect(args) -> int:
+    from gesturelets.app.worker import VIDEO_EXTENSIONS
     from gesturelets.recognition.live import detect_sequence
-    from gesturelets.skeletons.sequence_file import read_skeleton_file
+    from gesturelets.skeletons.sequence_file import SkeletonFormatError, read_skeleton_file
 
     model = open_model_or_fail(args.model)
-    seq = read_skeleton_file(args.file)
+    if Path(args.file).suffix.lower() in VIDEO_EXTENSIONS:
+        from gesturelets.app.commands.pose import extract_video
+
+        print(f"detect: extracting skeletons from {Path(args.file).name} with {args.pose_model} at "
+              f"{args.size[0]}x{args.size[1]} (gesturelets extract writes them to a file)", file=sys.stderr)
+        seq = extract_video(args.file, args.pose_model, args.size)
+    else:
+        try:
+            seq = read_skeleton_file(args.file)
+        except SkeletonFormatError as e:
+            raise UserError(f"{e}: detect takes a skeleton-sequence file (gesturelets extract VIDEO --out FILE "
+                            f"makes one) or a video ({', '.join(VIDEO_EXTENSIONS)})") from None
     labels = [l.strip() for l in args.labels.split(",")] if args.labels else None
     try:
-        events = detect_sequence(model, seq, labels, args.min_probability)
+        events = detect_sequence(model, seq, labels, args.min_probability, refractory_s=args.refractory_s)
     except ValueError as e:
         raise UserError(str(e)) from None
     doc = {"events": [e.to_dict() for e in events]}
@@ -196,20 +210,24 @@ def _evaluate(args) -> int:
     try:
         if args.protocol == "recognition":
             res = evaluate_recognition(model, seqs, progress=_progress("evaluate"))
-            print(f"accuracy {res['accuracy']:.4f} on {res['examples']} segments")
-            for l, v in res["per_class"].items():
-                print(f"  {l:24s} {v['accuracy']:.3f} ({v['support']})")
+        elif args.protocol == "continuous":
+            res = evaluate_continuous(model, seqs, progress=_progress("evaluate"))
         else:
-            if args.protocol == "continuous":
-                res = evaluate_continuous(model, seqs, progress=_progress("evaluate"))
-            else:
-                res = evaluate_streams(model, seqs, repeats=args.repeats, seed=args.seed,
-                                       progress=_progress("evaluate"))
-            print(format_annex_table(res))
-            if args.plots:
-                plot_pies(res, args.plots)
+            res = evaluate_streams(model, seqs, repeats=args.repeats, seed=args.seed,
+                                   progress=_progress("evaluate"))
     except ValueError as e:
         raise UserError(str(e)) from None
+    for w in res.get("warnings") or ():
+        print(f"warning: {w}", file=sys.stderr)
+    if args.protocol == "recognition":
+        print(f"accuracy {res['accuracy']:.4f} on {res['examples']} segments"
+              + (f" ({res['skipped']} of labels the model does not know left out)" if res.get("skipped") else ""))
+        for l, v in res["per_class"].items():
+            print(f"  {l:24s} {v['accuracy']:.3f} ({v['support']})")
+    else:
+        print(format_annex_table(res))
+        if args.plots:
+            plot_pies(res, args.plots)
     print(json.dumps(res))
     return 0
 
@@ -422,6 +440,11 @@ def _ints(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
+def _pose_size(text: str) -> tuple[int, int]:
+    from gesturelets.app.commands.pose import _size
+    return _size(text)
+
+
 def register(sub) -> None:
     p = sub.add_parser("train", help="train a gesture model from labelled skeleton data",
                        description="Train a bag-of-gesturelets model. DATA: skeleton-sequence files/folders, "
@@ -447,14 +470,22 @@ def register(sub) -> None:
     _add_model_options(p)
     p.set_defaults(func=_train)
 
-    p = sub.add_parser("detect", help="run the online gesture detector over a skeleton-sequence file")
-    p.add_argument("file", metavar="FILE")
+    p = sub.add_parser("detect", help="run the online gesture detector over a skeleton-sequence file or a video")
+    p.add_argument("file", metavar="FILE", help="a skeleton-sequence file (gesturelets extract), or a video whose "
+                                                "skeletons are extracted first")
+    p.add_argument("--pose-model", default="movenet", dest="pose_model",
+                   help="a video's pose model (default movenet)")
+    p.add_argument("--size", type=_pose_size, default=(320, 240), help="a video's processing size (default 320x240)")
     p.add_argument("--model", default=None, metavar="NAME|FOLDER",
                    help="a shipped model's name (research, synthetic) or a model folder (default: the default "
                         "shipped model)")
     p.add_argument("--out", default=None, help="also write {\"events\": [...]} to this file")
     p.add_argument("--labels", default=None, help="report only these labels a,b,...")
-    p.add_argument("--min-probability", type=float, default=0.0, dest="min_probability")
+    p.add_argument("--min-probability", type=float, default=None, dest="min_probability",
+                   help="events below are not reported (default: the model's own live default)")
+    p.add_argument("--refractory-s", type=float, default=None, dest="refractory_s",
+                   help="no second event of one gesture for one person within this many seconds (0: off; "
+                        "default: the model's own live default)")
     p.set_defaults(func=_detect)
 
     p = sub.add_parser("evaluate", help="evaluate a gesture model (trimmed recognition, the paper's streams "

@@ -54,6 +54,18 @@ def png_size(data: bytes) -> tuple[int, int] | None:
     return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
 
 
+def header_problem(data: bytes) -> str | None:
+    """What is wrong with a binary frame that a look at its header already tells (empty, neither a
+    JPEG with a frame header nor a PNG): checked when it arrives, so that it gets its error even when
+    a newer frame replaces it before it would have been decoded. None: it looks like an image."""
+    if not data:
+        return "empty binary frame: send a JPEG or PNG image"
+    if jpeg_size(data) is not None or png_size(data) is not None:
+        return None
+    return (f"the binary frame ({len(data)} bytes, starting {data[:4].hex()}) is not a JPEG or PNG image (or "
+            f"its header is cut off): send a complete JPEG or PNG")
+
+
 def decode_frame(data: bytes, target: tuple[int, int] | None = None,
                  max_pixels: int = MAX_FRAME_PIXELS) -> tuple[np.ndarray, tuple[int, int]]:
     """Decode a JPEG/PNG message into BGR; return (image, (original width, original height)).
@@ -65,13 +77,11 @@ def decode_frame(data: bytes, target: tuple[int, int] | None = None,
     """
     import cv2
 
-    if not data:
-        raise FrameDecodeError("empty binary frame: send a JPEG or PNG image")
+    problem = header_problem(data)
+    if problem is not None:
+        raise FrameDecodeError(problem)
     size = jpeg_size(data)
     declared = size or png_size(data)
-    if declared is None:
-        raise FrameDecodeError(f"the binary frame ({len(data)} bytes, starting {data[:4].hex()}) is not a JPEG or "
-                               f"PNG image (or its header is cut off): send a complete JPEG or PNG")
     if declared[0] * declared[1] > max_pixels:
         raise FrameDecodeError(f"the frame declares {declared[0]}x{declared[1]} pixels, more than the "
                                f"{max_pixels} this server decodes (GESTURE_MAX_FRAME_PIXELS); send it smaller "
