@@ -119,8 +119,8 @@ def build_research_model(out=None, data_dir="../shared/data", recipe=None, progr
     splits through virtual cameras and the MoveNet corruption; deterministic) with
     :data:`RESEARCH_MODEL_PARAMS`, and store it (default ``recognition/research_model/``). Its
     ``model.json`` names the data and their terms (research use only). ``synthetic_only``: the same
-    parameters on the recipe's synthetic clips alone (the licence-clean comparison). Raises
-    ``FileNotFoundError`` without the data."""
+    parameters on the recipe's synthetic clips alone (the licence-clean comparison; ``out`` needed).
+    Raises ``FileNotFoundError`` without the data."""
     import time
     from collections import Counter
 
@@ -128,6 +128,9 @@ def build_research_model(out=None, data_dir="../shared/data", recipe=None, progr
     from gesturelets.recognition.model_io import GestureModel, save_model
     from gesturelets.recognition.training_sets import RESEARCH_TERMS, ResearchRecipe, research_training_set
 
+    if synthetic_only and out is None:
+        raise ValueError("the synthetic-only comparison model needs an output folder (--out); "
+                         "recognition/research_model/ is the research model's")
     recipe = recipe or ResearchRecipe()
     if abs(float(recipe.fps) - float(RESEARCH_MODEL_PARAMS["fps"])) > 1e-9:
         raise ValueError(f"the recipe's rate ({recipe.fps:g} fps) must be the model's "

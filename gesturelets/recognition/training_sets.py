@@ -53,9 +53,9 @@ class ResearchRecipe:
     synthetic_seed: int = 0
     chunk_s: float = 3.0
     pku_negatives: bool = True
-    pku_views: int = 0
+    pku_views: int = 1
     msr_plain: bool = True
-    msr_views: int = 0
+    msr_views: int = 4
     msr_negatives: bool = True
     augment_seed: int = 100
 
@@ -238,6 +238,7 @@ def research_training_set(data_dir="../shared/data", recipe: ResearchRecipe | No
     if recipe.pku_negatives:
         sources.append({"name": "PKU-MMD phase 1, train recordings", "file": _PKU, "terms": "research use only"})
     if recipe.msr_plain or recipe.msr_views > 0:
+        files = ([_MSR_SCREEN] if recipe.msr_plain else []) + ([_MSR_REAL3D] if recipe.msr_views > 0 else [])
         sources.append({"name": "MSR Action3D, subjects " + ", ".join(str(s) for s in B.MSR_SUBJECTS["train"]),
-                        "file": _MSR_SCREEN if recipe.msr_plain else _MSR_REAL3D, "terms": "research use only"})
+                        "file": ", ".join(files), "terms": "research use only"})
     return TrainingSet(X=X, y=y, parts=parts, sources=sources, recipe=recipe.to_dict())

@@ -465,8 +465,9 @@ def register(sub) -> None:
     p.add_argument("--train-sizes", type=_ints, default=[100_000, 1_000_000], dest="train_sizes")
     p.set_defaults(func=_bench)
 
-    p = sub.add_parser("build-default-model", help="rebuild the shipped default model from synthetic data only")
-    p.add_argument("--out", default=None, help="default: recognition/default_model/")
+    p = sub.add_parser("build-default-model", help="rebuild the shipped default model (synthetic data only) or, with "
+                       "--recipe research, the research model from the real recordings")
+    p.add_argument("--out", default=None, help="default: recognition/default_model/ (research recipes: recognition/research_model/)")
     p.add_argument("--seed", type=int, default=DEFAULT_MODEL_SEED)
     p.add_argument("--per-class", type=int, default=DEFAULT_MODEL_PER_CLASS, dest="per_class")
     p.add_argument("--repeats", type=int, default=5, help="streams repeats for the stored held-out metrics")
