@@ -131,10 +131,16 @@ def test_first_run_installs_and_activates_the_default_model_once(server_factory,
     model = train_model(generate_clips(3, seed=3, labels=["waving", "clapping", "neutral"]), {"codebook_size": 8}, name="shipped")
     folder = save_model(model, tmp_path / "shipped-model")
     data = tmp_path / "first-run"
+    from gesturelets.recognition.model_io import shipped_models
+
     srv = server_factory(data_dir=data, GESTURE_GESTURE_MODEL=str(folder))
     with srv.client() as http:
-        models = http.get("/api/models").json()
-        assert len(models) == 1 and models[0]["active"] and models[0]["origin"] == "default"
+        every = http.get("/api/models").json()
+        # the shipped models (by name), and the folder, which is active
+        assert sorted(m["name"] for m in every) == sorted(shipped_models() + ["shipped-model"])
+        models = [m for m in every if m["name"] == "shipped-model"]
+        assert all(m["origin"] == "default" for m in every) and [m["active"] for m in every].count(True) == 1
+        assert models[0]["active"]
         assert sorted(models[0]["labels"]) == ["clapping", "neutral", "waving"] and models[0]["joint_set"] == "coco17"
         assert http.get("/healthz").json()["active_model_id"] == models[0]["id"]
     srv.stop()
@@ -143,8 +149,29 @@ def test_first_run_installs_and_activates_the_default_model_once(server_factory,
         assert http.get("/api/info").json()["auth_required"] is False
         assert http.post(f"/api/models/{models[0]['id']}/activate").status_code == 200
         again = http.get("/api/models").json()
-        assert [m["id"] for m in again] == [models[0]["id"]] and again[0]["active"]
-        assert http.get("/api/info").json()["active_model_name"] == again[0]["name"]
+        assert sorted(m["id"] for m in again) == sorted(m["id"] for m in every)   # nothing installed twice
+        assert [m["id"] for m in again if m["active"]] == [models[0]["id"]]
+        assert http.get("/api/info").json()["active_model_name"] == "shipped-model"
+    srv.stop()
+    # a shipped model named: activated at start, whatever was active
+    srv = server_factory(data_dir=data, GESTURE_GESTURE_MODEL="synthetic")
+    with srv.client() as http:
+        active = [m for m in http.get("/api/models").json() if m["active"]]
+        assert [m["name"] for m in active] == ["synthetic"]
+        assert http.get("/api/models/" + active[0]["id"]).json()["summary"]["terms"].startswith("synthetic only")
+
+
+def test_no_gesture_model_named_keeps_the_default_shipped_model_active(server_factory, tmp_path):
+    from gesturelets.recognition.model_io import default_model_name
+
+    srv = server_factory(data_dir=tmp_path / "plain")
+    with srv.client() as http:
+        models = http.get("/api/models").json()
+        assert [m["name"] for m in models if m["active"]] == [default_model_name()]
+        # either shipped model activates from the list
+        for m in models:
+            assert http.post(f"/api/models/{m['id']}/activate").status_code == 200
+            assert http.get("/api/info").json()["active_model_name"] == m["name"]
 
 
 def test_extraction_runs_beside_a_training_job_and_training_cancels(live_server):
@@ -169,3 +196,33 @@ def test_extraction_runs_beside_a_training_job_and_training_cancels(live_server)
             assert job["state"] == "cancelled" and job["error"] == "cancelled by the user"
             assert job["target_id"] not in [m["id"] for m in http.get("/api/models").json()]
             assert not [p for p in (live_server.data_dir / "tmp").glob(f"train-{job['target_id']}-*")]
+
+
+def test_a_data_folder_from_before_fully_labelled_gets_the_column(tmp_path):
+    """A clips table written before the fully_labelled column: opening the folder adds it (every old
+    clip not fully labelled), and the clips keep everything else."""
+    from gesturelets.app.storage import Storage
+
+    db = tmp_path / "gesturelets.sqlite3"
+    with sqlite3.connect(db) as c:
+        c.execute("""CREATE TABLE clips (
+            id TEXT PRIMARY KEY, name TEXT NOT NULL, kind TEXT NOT NULL, state TEXT NOT NULL,
+            progress REAL NOT NULL DEFAULT 0, error TEXT, frames INTEGER, fps REAL, width INTEGER, height INTEGER,
+            joint_set TEXT, space TEXT, tracks TEXT NOT NULL DEFAULT '[]', has_video INTEGER NOT NULL DEFAULT 0,
+            upload_file TEXT, upload_format TEXT, segments TEXT NOT NULL DEFAULT '[]', job_id TEXT,
+            meta TEXT NOT NULL DEFAULT '{}', created_at REAL NOT NULL)""")
+        c.execute("INSERT INTO clips (id, name, kind, state, segments, created_at) VALUES "
+                  "('c1', 'old', 'skeletons', 'ready', '[{\"track\": 0, \"label\": \"waving\", \"start\": 0, \"end\": 4}]', 1.0)")
+    st = Storage(tmp_path)
+    try:
+        clip = st.get_clip("c1")
+        assert clip.fully_labelled is False and clip.name == "old" and clip.segments[0]["label"] == "waving"
+        st.set_fully_labelled("c1", True)
+        assert st.get_clip("c1").fully_labelled is True
+    finally:
+        st.close()
+    st = Storage(tmp_path)   # opened again: the column is there once
+    try:
+        assert st.get_clip("c1").fully_labelled is True
+    finally:
+        st.close()

@@ -14,13 +14,24 @@ from gesturelets.recognition.default_model import (DEFAULT_MODEL_CANDIDATES, DEF
 
 
 def _progress(prefix: str):
-    state = {"last": -1}
+    """A progress callback for the terminal: a bar redrawn in place with the elapsed time on a
+    terminal, a line per percent otherwise (a log keeps every step)."""
+    state = {"last": -1, "t0": time.time()}
+    tty = sys.stderr.isatty()
 
     def cb(done, total=1.0, msg=""):
         pct = int(100 * float(done) / float(total or 1))
-        if pct != state["last"]:
-            state["last"] = pct
-            print(f"{prefix}: {pct:3d}%", file=sys.stderr, flush=True)
+        if pct == state["last"]:
+            return
+        state["last"] = pct
+        elapsed = time.time() - state["t0"]
+        if tty:
+            bar = "#" * (pct * 30 // 100)
+            end = "\n" if pct >= 100 else ""
+            print(f"\r{prefix}: [{bar:<30s}] {pct:3d}% {elapsed / 60:5.1f} min", end=end, file=sys.stderr,
+                  flush=True)
+        else:
+            print(f"{prefix}: {pct:3d}% ({elapsed:.0f} s)", file=sys.stderr, flush=True)
     return cb
 
 
@@ -54,7 +65,7 @@ def _model_params(args) -> dict:
                       ("detector_tuning", "detector_tuning"), ("max_false_rate", "max_false_rate"),
                       ("arm_weight", "arm_weight"), ("tuning_repeats", "tuning_repeats"),
                       ("part_histograms", "part_histograms"), ("posture_words", "posture_words"),
-                      ("posture_weight", "posture_weight")):
+                      ("posture_weight", "posture_weight"), ("fps", "fps")):
         v = getattr(args, arg, None)
         if v is not None:
             params[name] = v
@@ -67,13 +78,16 @@ def _model_params(args) -> dict:
     return params
 
 
-def _open_model(path):
-    from gesturelets.recognition.model_io import ModelFormatError, load_default_model, load_model
+def open_model_or_fail(spec):
+    """``open_model``: a shipped model's name, a model folder, or nothing (the default shipped model);
+    what is wrong with it as a UserError."""
+    from gesturelets.recognition.model_io import ModelFormatError, open_model
 
     try:
-        return load_model(path) if path else load_default_model()
+        return open_model(spec)
     except ModelFormatError as e:
         raise UserError(str(e)) from None
+
 
 
 def _add_model_options(p, defaults: bool = False):
@@ -127,12 +141,18 @@ def _train(args) -> int:
     from gesturelets.recognition.model_io import save_model
     from gesturelets.recognition.training import train_model
 
+    t0 = time.time()
     seqs = _load(args.data, args.subjects)
+    negatives = _load(args.negatives) if args.negatives else []
+    print(f"train: read {len(seqs)} recordings{f' and {len(negatives)} negative ones' if negatives else ''} "
+          f"in {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     from gesturelets.recognition.estimator import PAPER_PARAMS
 
     params = {**(PAPER_PARAMS if args.paper_defaults else {}), **_model_params(args)}
     try:
-        model = train_model(seqs, params, progress=_progress("train"), name=args.name or Path(args.out).name)
+        model = train_model(seqs, params, progress=_progress("train"), name=args.name or Path(args.out).name,
+                            negatives=negatives, max_false_per_minute=args.max_false_per_minute,
+                            hard_negative_rounds=args.hard_negative_rounds)
     except ValueError as e:
         raise UserError(str(e)) from None
     save_model(model, args.out)
@@ -147,7 +167,7 @@ def _detect(args) -> int:
     from gesturelets.recognition.live import detect_sequence
     from gesturelets.skeletons.sequence_file import read_skeleton_file
 
-    model = _open_model(args.model)
+    model = open_model_or_fail(args.model)
     seq = read_skeleton_file(args.file)
     labels = [l.strip() for l in args.labels.split(",")] if args.labels else None
     try:
@@ -171,7 +191,7 @@ def _evaluate(args) -> int:
     from gesturelets.recognition.evaluation import (evaluate_continuous, evaluate_recognition, evaluate_streams,
                                                     format_annex_table, plot_pies)
 
-    model = _open_model(args.model)
+    model = open_model_or_fail(args.model)
     seqs = _load(args.data, args.subjects)
     try:
         if args.protocol == "recognition":
@@ -405,19 +425,33 @@ def _ints(text: str) -> list[int]:
 def register(sub) -> None:
     p = sub.add_parser("train", help="train a gesture model from labelled skeleton data",
                        description="Train a bag-of-gesturelets model. DATA: skeleton-sequence files/folders, "
-                                   "msr-action3d:PATH, ntu:PATH, openpose-json:PATH.")
+                                   "msr-action3d:PATH, ntu:PATH, pku-mmd:PATH, openpose-json:PATH.")
     p.add_argument("data", nargs="+", metavar="DATA")
     p.add_argument("--out", required=True, help="model folder to write")
     p.add_argument("--name", default=None)
     p.add_argument("--paper-defaults", action="store_true",
                    help="start from the paper's parameters (unit norm, angles, alpha 0.8, beta 0.4, K 2000) "
                         "instead of the measured-best defaults (rms blocks, alpha 3, beta 1.5, K 1000)")
+    p.add_argument("--negatives", nargs="+", default=None, metavar="DATA",
+                   help="continuous recordings whose time outside every target segment (other actions, idling, "
+                        "transitions, other people) becomes neutral examples; their target segments are not used")
+    p.add_argument("--max-false-per-minute", type=float, default=None, dest="max_false_per_minute",
+                   help="raise each gesture's threshold until it gives at most this many false events a minute "
+                        "on negative recordings held out of the fit (every 4th subject)")
+    p.add_argument("--hard-negative-rounds", type=int, default=0, dest="hard_negative_rounds",
+                   help="rounds of hard-negative mining: run the detector over the negative time, add what "
+                        "fires as negatives, fit again")
+    p.add_argument("--fps", type=float, default=None,
+                   help="the model's own frame rate: every recording is re-timed to it for training and every "
+                        "track live and offline (default: none, frames taken as they come)")
     _add_model_options(p)
     p.set_defaults(func=_train)
 
     p = sub.add_parser("detect", help="run the online gesture detector over a skeleton-sequence file")
     p.add_argument("file", metavar="FILE")
-    p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    p.add_argument("--model", default=None, metavar="NAME|FOLDER",
+                   help="a shipped model's name (research, synthetic) or a model folder (default: the default "
+                        "shipped model)")
     p.add_argument("--out", default=None, help="also write {\"events\": [...]} to this file")
     p.add_argument("--labels", default=None, help="report only these labels a,b,...")
     p.add_argument("--min-probability", type=float, default=0.0, dest="min_probability")
@@ -426,7 +460,9 @@ def register(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate a gesture model (trimmed recognition, the paper's streams "
                                         "protocol, or labelled recordings as they are)")
     p.add_argument("data", nargs="+", metavar="DATA")
-    p.add_argument("--model", default=None, help="model folder (default: the shipped model)")
+    p.add_argument("--model", default=None, metavar="NAME|FOLDER",
+                   help="a shipped model's name (research, synthetic) or a model folder (default: the default "
+                        "shipped model)")
     p.add_argument("--protocol", choices=["recognition", "streams", "continuous"], default="recognition",
                    help="recognition: each segment classified alone; streams: the paper's protocol (test "
                         "segments joined at random, --repeats times); continuous: each labelled track run "
@@ -465,9 +501,10 @@ def register(sub) -> None:
     p.add_argument("--train-sizes", type=_ints, default=[100_000, 1_000_000], dest="train_sizes")
     p.set_defaults(func=_bench)
 
-    p = sub.add_parser("build-default-model", help="rebuild the shipped default model (synthetic data only) or, with "
+    p = sub.add_parser("build-default-model", help="rebuild a shipped model: the synthetic one (default) or, with "
                        "--recipe research, the research model from the real recordings")
-    p.add_argument("--out", default=None, help="default: recognition/default_model/ (research recipes: recognition/research_model/)")
+    p.add_argument("--out", default=None, help="default: the recipe's shipped folder (recognition/synthetic_model/, "
+                                               "recognition/research_model/)")
     p.add_argument("--seed", type=int, default=DEFAULT_MODEL_SEED)
     p.add_argument("--per-class", type=int, default=DEFAULT_MODEL_PER_CLASS, dest="per_class")
     p.add_argument("--repeats", type=int, default=5, help="streams repeats for the stored held-out metrics")
