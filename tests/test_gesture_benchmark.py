@@ -192,12 +192,17 @@ def test_model_detector_matches_the_online_detector():
     from gesturelets.recognition.online import OnlineDetector
     from gesturelets.recognition.synthetic import generate_streams
 
+    from gesturelets.skeletons.joints import to_canonical
+
     model = load_default_model()
     seq = generate_streams(1, seed=5)[0]
     batch = B.model_detector(model)(seq)
-    det = OnlineDetector(model)
-    online = []
+    est = model.estimator
     kp = seq.tracks[0].keypoints
+    if est.joint_set != seq.joint_set:   # the research default reads canonical joints
+        est, kp = est.with_joint_set("canonical"), to_canonical(kp, seq.joint_set)
+    det = OnlineDetector(est, source_fps=seq.fps)
+    online = []
     for f in range(len(kp)):
         online += det.update(seq.tracks[0].start + f, {seq.tracks[0].id: kp[f]})
     online += det.flush()

@@ -6,7 +6,7 @@ import pytest
 
 from gesturelets.recognition.live import (LiveDetector, detect_sequence, estimator_of, model_joint_set,
                                           model_labels, recording_reader, stream_mapping)
-from gesturelets.recognition.model_io import load_default_model
+from gesturelets.recognition.model_io import load_shipped_model
 from gesturelets.recognition.online import OnlineDetector
 from gesturelets.recognition.synthetic import generate_streams
 from gesturelets.skeletons.joints import get_joint_set, to_canonical
@@ -15,7 +15,8 @@ from gesturelets.skeletons.sequence_file import SkeletonSequence, Track
 
 @pytest.fixture(scope="module")
 def model():
-    return load_default_model()
+    # these tests are written around a coco17 model without its own frame rate: the synthetic one
+    return load_shipped_model("synthetic")
 
 
 @pytest.fixture(scope="module")

@@ -383,13 +383,19 @@ def test_skeleton_frames_produce_gesture_events(live_server):
     truth = [s for s in seq.segments if s.label not in ("neutral",) and not s.label.startswith("other:")]
     assert truth
     events = []
+    # the synthetic stream's gestures are the synthetic model's to find (the research default is
+    # measured on real recordings; docs/accuracy.md)
+    with live_server.client() as http:
+        synthetic = next(m for m in http.get("/api/models").json() if m["name"] == "synthetic")
     with ws(live_server) as sock:
-        ready = hello(sock)
+        ready = hello(sock, model=synthetic["id"])
         assert ready["model"] is not None, "the server has no gesture model"
         labels = set(ready["model"]["labels"])
+        t0 = time.time()
         for t, kp in enumerate(np.asarray(track.keypoints, dtype=np.float64)):
             rows = [None if not np.isfinite(x) or s <= 0 else [float(x), float(y), float(s)] for x, y, s in kp]
-            sock.send(json.dumps({"type": "skeletons", "frame_id": t, "timestamp": time.time(),
+            # the camera's clock: a model with its own frame rate re-times the frames by it
+            sock.send(json.dumps({"type": "skeletons", "frame_id": t, "timestamp": t0 + t / seq.fps,
                                   "joint_set": seq.joint_set, "width": seq.width, "height": seq.height,
                                   "people": [{"keypoints": rows}]}))
             msg, _ = recv_until(sock, lambda m: m["type"] in ("result", "error"))
@@ -719,10 +725,10 @@ def test_model_switch_sends_the_events_the_old_model_held():
     # (events are widened forwards) must reach the client when the model is switched, not be lost
     from gesturelets.app.streaming.processor import FrameProcessor, GestureRef, StreamConfig
     from gesturelets.inference.types import Person, TrackedPerson
-    from gesturelets.recognition.model_io import load_default_model
+    from gesturelets.recognition.model_io import load_shipped_model
     from gesturelets.recognition.online import OnlineDetector
 
-    model = load_default_model()
+    model = load_shipped_model("synthetic")
     seq, track = _gesture_stream()
     kp = np.asarray(track.keypoints, dtype=np.float32)
     # the frame at which the default model holds an event, found by running its detector here
@@ -763,9 +769,9 @@ def test_a_stream_started_while_the_detector_compiles_sends_skeletons_then_detec
     from gesturelets.app.streaming.processor import FrameProcessor, GestureRef, StreamConfig
     from gesturelets.inference.types import Person, TrackedPerson
     from gesturelets.recognition import online
-    from gesturelets.recognition.model_io import load_default_model
+    from gesturelets.recognition.model_io import load_shipped_model
 
-    model = load_default_model()
+    model = load_shipped_model("synthetic")
 
     class Service:
         def gesture_model(self, model_id):
