@@ -26,8 +26,10 @@ SYNTHETIC_TERMS = "synthetic only (licence-clean): no third-party data"
 #: the live detector's defaults each shipped model carries (model.json ``live_defaults``; a stream or
 #: source may set its own): not measured for the synthetic model, so every event is sent
 SYNTHETIC_LIVE_DEFAULTS = {"refractory_s": 0.0, "min_probability": 0.0, "min_probabilities": {}}
-#: the research model's, to be set from its measurements on the validation split (until then: none)
-RESEARCH_LIVE_DEFAULTS = {"refractory_s": 0.0, "min_probability": 0.0, "min_probabilities": {}}
+#: the research model's, chosen on the validation split (docs/accuracy.md, "Live defaults"): every
+#: minimum probability above 0 cost real gestures faster than false events; 2 s is the longest
+#: refractory time that cost none (3 s swallowed gestures performed back to back)
+RESEARCH_LIVE_DEFAULTS = {"refractory_s": 2.0, "min_probability": 0.0, "min_probabilities": {}}
 # the research model (real recordings, ``training_sets.research_training_set``): K 500 and the
 # height scale (MSR's Kinect v1 torso is 3.8 body heights against 2.6-2.8 for MoveNet, PKU-MMD and
 # synthetic people: a torso scale makes the sensors look apart), its own rate 15 fps
@@ -134,8 +136,8 @@ def build_research_model(out=None, data_dir="../shared/data", recipe=None, progr
     splits through virtual cameras and the MoveNet corruption; deterministic) with
     :data:`RESEARCH_MODEL_PARAMS`, and store it (default ``recognition/research_model/``). Its
     ``model.json`` names the data and their terms (research use only). ``synthetic_only``: the same
-    parameters on the recipe's synthetic clips alone (the licence-clean comparison). Raises
-    ``FileNotFoundError`` without the data."""
+    parameters on the recipe's synthetic clips alone (the licence-clean comparison; ``out`` needed).
+    Raises ``FileNotFoundError`` without the data."""
     import time
     from collections import Counter
 
@@ -143,6 +145,9 @@ def build_research_model(out=None, data_dir="../shared/data", recipe=None, progr
     from gesturelets.recognition.model_io import GestureModel, save_model
     from gesturelets.recognition.training_sets import RESEARCH_TERMS, ResearchRecipe, research_training_set
 
+    if synthetic_only and out is None:
+        raise ValueError("the synthetic-only comparison model needs an output folder (--out); "
+                         "recognition/research_model/ is the research model's")
     recipe = recipe or ResearchRecipe()
     if abs(float(recipe.fps) - float(RESEARCH_MODEL_PARAMS["fps"])) > 1e-9:
         raise ValueError(f"the recipe's rate ({recipe.fps:g} fps) must be the model's "
@@ -166,7 +171,8 @@ def build_research_model(out=None, data_dir="../shared/data", recipe=None, progr
                 "terms": "synthetic only (licence-clean)" if synthetic_only else RESEARCH_TERMS,
                 "fit_seconds": round(time.time() - t0, 2),
                 **{k: v for k, v in est.training_summary_.items() if k not in ("examples", "frames", "per_label")}}
-    model = GestureModel(est, name=name, training=training, live_defaults=dict(RESEARCH_LIVE_DEFAULTS))
+    model = GestureModel(est, name=name, training=training,
+                         live_defaults=dict(SYNTHETIC_LIVE_DEFAULTS if synthetic_only else RESEARCH_LIVE_DEFAULTS))
     out = Path(out) if out else research_model_dir()
     save_model(model, out)
     return model, out

@@ -532,7 +532,8 @@ def register(sub) -> None:
     p.add_argument("--train-sizes", type=_ints, default=[100_000, 1_000_000], dest="train_sizes")
     p.set_defaults(func=_bench)
 
-    p = sub.add_parser("build-default-model", help="rebuild the shipped default model from synthetic data only")
+    p = sub.add_parser("build-default-model", help="rebuild a shipped model: the synthetic one (default) or, with "
+                       "--recipe research, the research model from the real recordings")
     p.add_argument("--out", default=None, help="default: the recipe's shipped folder (recognition/synthetic_model/, "
                                                "recognition/research_model/)")
     p.add_argument("--seed", type=int, default=DEFAULT_MODEL_SEED)
