@@ -111,7 +111,8 @@ def test_the_first_screen_says_where_to_start(page):
     assert steps.evaluate_all("ls => ls.map(l => l.dataset.step)") == ["upload", "label", "train", "evaluate", "live"]
     expect(page.locator(".step.next")).to_have_attribute("data-step", "upload")
     expect(page.locator(".step.next")).to_contain_text("no clips yet")
-    expect(page.locator("[data-step=live]")).to_contain_text("active model: default")
+    from gesturelets.recognition.model_io import default_model_name
+    expect(page.locator("[data-step=live]")).to_contain_text(f"active model: {default_model_name()}")
     expect(page.locator(".tabs a[data-page=start]")).to_have_class("active")
     shot(page, "start")
     page.locator(".step.next").get_by_role("link").click()
@@ -771,7 +772,7 @@ def test_evaluation_warns_for_unknown_labels_refuses_none_shared_and_links_to_it
     none = _upload_synthetic(srv, "msr-only", labels=("waving", "clapping"), per_class=1, seed=9,
                              names={"waving": "high arm wave", "clapping": "hand clap"})
     with api(srv) as http:
-        default = next(m for m in http.get("/api/models").json() if m["origin"] == "default")
+        default = next(m for m in http.get("/api/models").json() if m["origin"] == "default" and m["name"] == "synthetic")
         ds_some = http.post("/api/datasets", json={"name": "some shared", "clips": [{"clip_id": c["id"], "split": "test"} for c in some]}).json()
         http.post("/api/datasets", json={"name": "none shared", "clips": [{"clip_id": c["id"], "split": "test"} for c in none]})
         r = http.post("/api/evaluations", json={"model_id": default["id"], "dataset_id": ds_some["id"], "protocol": "recognition"})
@@ -786,7 +787,7 @@ def test_evaluation_warns_for_unknown_labels_refuses_none_shared_and_links_to_it
     expect(warn).to_contain_text("Scored on waving only")
     shot(page, "evaluation-warnings", full_page=True)
     # a dataset that shares no gesture with the model is refused, and says why
-    select_by_text(page, "select[name=model]", "default")
+    select_by_text(page, "select[name=model]", "synthetic")
     select_by_text(page, "select[name=dataset]", "none shared")
     page.get_by_role("button", name="Run evaluation").click()
     expect(page.locator(".page-evaluation .msg.error").first).to_contain_text("shares no gesture with the model")
@@ -806,14 +807,15 @@ def test_models_show_joints_and_training_data_and_refuse_one_the_camera_cannot_f
     expect(row).to_contain_text("openpose18")
     expect(row).to_contain_text("not live")
     expect(row.locator("[data-testid=trained-on]")).to_contain_text("9 clips, 9 examples")
-    expect(page.locator("tr[data-model]", has_text="default")).to_contain_text("coco17")
+    synthetic = page.locator("tr[data-model]", has_text="synthetic")   # the shipped synthetic model: COCO joints
+    expect(synthetic).to_contain_text("coco17")
     row.get_by_role("button", name="Activate").click()
     expect(row.locator(".msg.error")).to_contain_text("cannot run on the camera")
     expect(row.get_by_role("button", name="Activate anyway")).to_be_visible()
     row.click()
     expect(page.locator("[data-testid=live-problem]")).to_contain_text("lack neck")
-    page.locator("tr[data-model]", has_text="default").click()   # no live problem, no warnings: nothing says "null"
-    expect(page.locator(".model-detail h2")).to_have_text("default")
+    synthetic.click()   # no live problem, no warnings: nothing says "null"
+    expect(page.locator(".model-detail h2")).to_have_text("synthetic")
     assert page.locator(".model-detail").evaluate(
         "d => [...d.childNodes].filter(n => n.nodeType === 3 && n.textContent.trim() === 'null').length") == 0
     row.click()
