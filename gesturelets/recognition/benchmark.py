@@ -38,6 +38,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from gesturelets.recognition.event_matching import EventTally, match_events, negative_frames
+from gesturelets.recognition.model_io import estimator_of
 from gesturelets.skeletons.joints import to_canonical
 from gesturelets.skeletons.sequence_file import Segment, SkeletonSequence, Track
 
@@ -170,8 +171,7 @@ def model_detector(model) -> Callable[[SkeletonSequence], list]:
     ``BagOfGesturelets``), each track on its own (re-timed to the model's frame rate where it has
     one); another joint set than the model's goes through the canonical joints, as ``gesturelets
     detect`` does."""
-    est = getattr(model, "estimator", model)
-    est._check_fitted()
+    est = estimator_of(model)
     views: dict = {}
 
     def detect(seq: SkeletonSequence) -> list:

@@ -23,7 +23,7 @@ from typing import Callable, Iterable, Mapping
 import numpy as np
 
 from gesturelets.recognition.estimator import BagOfGesturelets
-from gesturelets.recognition.model_io import GestureModel, live_defaults_of
+from gesturelets.recognition.model_io import GestureModel, estimator_of, live_defaults_of
 from gesturelets.recognition.online import Detection, OnlineDetector
 from gesturelets.skeletons.joints import get_joint_set, joint_order, to_canonical
 from gesturelets.skeletons.sequence_file import SkeletonSequence
@@ -35,13 +35,6 @@ log = logging.getLogger(__name__)
 
 #: a track not reported for this many frames is dropped (a gesture it had armed is emitted then)
 TRACK_TIMEOUT_FRAMES = 90
-
-
-def estimator_of(model: GestureModel | BagOfGesturelets) -> BagOfGesturelets:
-    """The fitted estimator of a gesture model (an estimator is its own)."""
-    est = model.estimator if isinstance(model, GestureModel) else model
-    est._check_fitted()
-    return est
 
 
 def model_labels(model: GestureModel | BagOfGesturelets) -> list[str]:
@@ -216,10 +209,10 @@ class LiveDetector:
         tracks first)."""
         index = int(frame_index)
         self._now = index / self.fps if time is None else float(time)
-        return self._admit(self._update(index, poses, joint_set, ended))
+        return self._admit(self._update(index, poses, joint_set, ended, time))
 
     def _update(self, index: int, poses: Mapping[int, np.ndarray], joint_set: str,
-                ended: Iterable[int]) -> list[Detection]:
+                ended: Iterable[int], time: float | None) -> list[Detection]:
         seen = self._last_seen
         for t in poses:
             seen[int(t)] = index

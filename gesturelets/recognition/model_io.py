@@ -33,7 +33,8 @@ from gesturelets.skeletons.joints import UnknownJointSetError
 __all__ = ["FORMAT", "GestureModel", "ModelFormatError", "save_model", "load_model", "export_model_archive",
            "import_model_archive", "default_model_dir", "load_default_model", "MAX_ARCHIVE_BYTES",
            "SHIPPED_MODELS", "DEFAULT_MODEL_NAME", "shipped_model_dir", "shipped_models", "default_model_name",
-           "load_shipped_model", "open_model", "DEFAULT_LIVE_DEFAULTS", "check_live_defaults", "live_defaults_of"]
+           "load_shipped_model", "open_model", "DEFAULT_LIVE_DEFAULTS", "check_live_defaults", "live_defaults_of",
+           "estimator_of"]
 
 FORMAT = "gesturelets-model/1"
 MODEL_JSON = "model.json"
@@ -119,6 +120,13 @@ def check_live_defaults(doc, labels) -> dict:
     return {"refractory_s": number(doc.get("refractory_s", 0.0), "refractory_s", 60.0),
             "min_probability": number(doc.get("min_probability", 0.0), "min_probability", 1.0),
             "min_probabilities": {str(k): number(v, f"min_probabilities.{k}", 1.0) for k, v in per.items()}}
+
+
+def estimator_of(model: "GestureModel | BagOfGesturelets") -> BagOfGesturelets:
+    """The fitted estimator of a gesture model (an estimator is its own)."""
+    est = model.estimator if isinstance(model, GestureModel) else model
+    est._check_fitted()
+    return est
 
 
 def live_defaults_of(model) -> dict:

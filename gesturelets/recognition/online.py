@@ -44,6 +44,7 @@ from gesturelets.recognition.descriptor import (DERIVATIVE_KERNELS, HEIGHT_RATIO
                                                 hip_centred, joint_angles, scale_measurement, weight_vector,
                                                 window_features)
 from gesturelets.recognition.frame_rate import FrameRateAdapter
+from gesturelets.recognition.model_io import estimator_of
 from gesturelets.skeletons.joints import get_joint_set
 from gesturelets.recognition.online_kernels import canonical_into, pose_frame, scored_terms, track_frame
 
@@ -532,8 +533,7 @@ class OnlineDetector:
 
     def __init__(self, model, labels=None, min_probability: float = 0.0, max_idle_frames: int = 90,
                  emit_neutral: bool = False, source_fps: float | None = None, origin: float | None = None):
-        est = getattr(model, "estimator", model)
-        est._check_fitted()
+        est = estimator_of(model)
         self.estimator = est
         self.model_fps = None if getattr(est, "fps", None) is None else float(est.fps)
         if source_fps is not None and not (source_fps > 0 and np.isfinite(source_fps)):
