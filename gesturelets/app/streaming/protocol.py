@@ -23,13 +23,9 @@ class _Message(BaseModel):
     model_config = ConfigDict(extra="allow")
 
 
-class HelloMessage(_Message):
-    """``{"type": "hello"}`` (or ``"config"``, also mid-stream): what this stream wants."""
+class GestureSettings(BaseModel):
+    """Which events a stream or a server-side source reports (``hello`` / ``config``, ``POST /api/sources``)."""
 
-    type: Literal["hello", "config"] = "hello"
-    model: str | None = Field(default=None, description="gesture model id; absent or 'active' = follow the "
-                                                        "active model (switches at the next frame)")
-    pose_model: str | None = Field(default=None, description="pose model name (default: the server's)")
     gestures: list[str] | None = Field(default=None, description="gestures of interest (default: all)")
     min_probability: float | None = Field(default=None, ge=0.0, le=1.0,
                                           description="events below are not sent (default: the model's own, "
@@ -48,6 +44,15 @@ class HelloMessage(_Message):
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"min_probabilities[{label!r}]: {p} is not between 0 and 1")
         return v
+
+
+class HelloMessage(_Message, GestureSettings):
+    """``{"type": "hello"}`` (or ``"config"``, also mid-stream): what this stream wants."""
+
+    type: Literal["hello", "config"] = "hello"
+    model: str | None = Field(default=None, description="gesture model id; absent or 'active' = follow the "
+                                                        "active model (switches at the next frame)")
+    pose_model: str | None = Field(default=None, description="pose model name (default: the server's)")
 
 
 class FrameHeader(_Message):

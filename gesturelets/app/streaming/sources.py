@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from gesturelets.app import metrics
 from gesturelets.app.streaming.processor import FrameProcessor, StreamConfig, WorkItem
-from gesturelets.app.streaming.protocol import CLOSE_GOING_AWAY, HelloMessage
+from gesturelets.app.streaming.protocol import CLOSE_GOING_AWAY, GestureSettings, HelloMessage
 from gesturelets.app.streaming.reader import ReaderProcess
 from gesturelets.app.streaming.session import Sender
 from gesturelets.app.streaming.slot import LatestSlot
@@ -55,8 +55,8 @@ URL_SCHEMES = ("rtsp", "rtsps", "http", "https")
 MAX_URI = 2048
 
 
-class SourceCreate(BaseModel):
-    """``POST /api/sources``: a camera or a video the server reads itself."""
+class SourceCreate(GestureSettings):
+    """``POST /api/sources``: a camera or a video the server reads itself (and which events it reports)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -71,16 +71,6 @@ class SourceCreate(BaseModel):
                                   "are undistorted before pose estimation")
     loop: bool = Field(default=False, description="files: start again at the end")
     pose_model: str | None = None
-    gestures: list[str] | None = Field(default=None, description="gestures of interest (default: all)")
-    min_probability: float | None = Field(default=None, ge=0.0, le=1.0,
-                                          description="events below are not sent (default: the model's own, "
-                                                      "its live_defaults)")
-    min_probabilities: dict[str, float] | None = Field(
-        default=None, description="a gesture's own minimum probability, over min_probability (default: the "
-                                  "model's own)")
-    refractory_s: float | None = Field(default=None, ge=0.0, le=3600.0,
-                                       description="no second event of one gesture for one person within this "
-                                                   "many seconds (0: off; default: the model's own)")
 
 
 SourceState = Literal["connecting", "running", "retrying", "stopped", "failed"]
