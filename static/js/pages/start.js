@@ -23,8 +23,9 @@ export async function mount(root) {
   root.append(h("div", { class: "start" },
     h("h1", {}, "Gesture recognition for a robot, from your own clips"),
     h("p", { class: "muted lead" }, "Skeletons and track ids come from any video; gesture models are trained on clips you label, "
-      + "measured on clips they never saw, and switched live without dropping a stream. The shipped model (synthetic data only) "
-      + "already detects bowing, clapping, drinking, jumping and waving."),
+      + "measured on clips they never saw, and switched live without dropping a stream. Two shipped models "
+      + "already detect bowing, clapping, drinking, jumping and waving: research, the default, learnt from real recordings "
+      + "(for non-commercial research use only), and synthetic, from synthetic data only (no third-party terms)."),
     err, steps));
   let data;
   try {
