@@ -107,6 +107,13 @@ def test_warm_up_compiles_the_kernels_and_the_service_runs_it(caplog):
     assert "online detector ready" in caplog.text
 
 
+def test_warm_up_runs_a_model_with_its_own_frame_rate():
+    # a re-timing model needs the frames' times or a frame rate; the warm-up gave neither, failed at every
+    # start with the research model active, and left the kernels to the first stream's pose worker
+    est = _fit()
+    est.set_params(fps=15.0)
+    assert warm_up(est) >= 0.0
+
 def test_warming_up_is_true_from_the_call_until_the_warm_up_ends(monkeypatch):
     import threading
 

@@ -861,7 +861,7 @@ def warm_up(model) -> float:
     import time
 
     t0 = time.perf_counter()
-    det = OnlineDetector(model, max_idle_frames=-1)
+    det = OnlineDetector(model, max_idle_frames=-1, source_fps=30.0)  # a re-timing model needs a frame rate
     J, C = det._compiled_shape or (det._J, 3)
     rng = np.random.default_rng(0)
     people = [np.concatenate([rng.uniform(50.0, 250.0, (J, C - 1)), np.ones((J, 1))], axis=1) for _ in range(2)]
