@@ -219,11 +219,28 @@ def to_canonical(poses: np.ndarray, joint_set: str | JointSet) -> np.ndarray:
     js = get_joint_set(joint_set)
     poses = mark_missing(_check_poses(poses, js))
     out = np.empty((poses.shape[0], CANONICAL.size, poses.shape[2]), dtype=np.float32)
-    for i, src in enumerate(js.canonical_sources):
-        picked = poses[:, list(src)]
-        out[:, i, :-1] = picked[..., :-1].mean(axis=1)  # NaN propagates: any missing source -> missing
-        out[:, i, -1] = picked[..., -1].min(axis=1)
+    for targets, sources in _canonical_groups(js):  # one gather a source count (a live stream maps every frame)
+        picked = poses[:, sources]                   # (T, n, k, C)
+        out[:, targets, :-1] = picked[..., :-1].mean(axis=2)  # NaN propagates: any missing source -> missing
+        out[:, targets, -1] = picked[..., -1].min(axis=2)
     return mark_missing(out)
+
+
+_CANONICAL_GROUPS: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+
+
+def _canonical_groups(js: JointSet) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The canonical joints of ``js`` grouped by how many source joints each averages:
+    ``[(canonical indices (n,), source indices (n, k))]``."""
+    groups = _CANONICAL_GROUPS.get(js.name)
+    if groups is None:
+        by_count: dict[int, list[tuple[int, tuple[int, ...]]]] = {}
+        for i, src in enumerate(js.canonical_sources):
+            by_count.setdefault(len(src), []).append((i, tuple(src)))
+        groups = [(np.array([i for i, _ in rows]), np.array([src for _, src in rows]))
+                  for rows in by_count.values()]
+        _CANONICAL_GROUPS[js.name] = groups
+    return groups
 
 
 def mirror(poses: np.ndarray, joint_set: str | JointSet, width: float | None = None) -> np.ndarray:
