@@ -816,6 +816,12 @@ def test_models_show_joints_and_training_data_and_refuse_one_the_camera_cannot_f
     expect(page.locator("[data-testid=live-problem]")).to_contain_text("lack neck")
     synthetic.click()   # no live problem, no warnings: nothing says "null"
     expect(page.locator(".model-detail h2")).to_have_text("synthetic")
+    from gesturelets.recognition.model_io import shipped_models
+    if "research" in shipped_models():   # the research model says under which terms it may be used
+        page.locator("tr[data-model]", has_text="research").click()
+        expect(page.locator("[data-testid=model-terms]")).to_contain_text("research use only")
+        expect(page.locator("tr[data-model]", has_text="research")).not_to_contain_text("? clips")
+        synthetic.click()
     assert page.locator(".model-detail").evaluate(
         "d => [...d.childNodes].filter(n => n.nodeType === 3 && n.textContent.trim() === 'null').length") == 0
     row.click()

@@ -21,7 +21,8 @@ export async function mount(root) {
     const t = m.summary || {};
     if (!t.examples) return m.origin === "default" ? "the shipped model: synthetic data only" : "";
     const per = t.per_label ? Object.entries(t.per_label).map(([l, n]) => `${l} ${n}`).join(", ") : "";
-    return `${t.sequences ?? "?"} clips, ${t.examples} examples${per ? ` (${per})` : ""}`;
+    const clips = t.sequences != null ? `${t.sequences} clips, ` : "";
+    return `${clips}${t.examples} examples${per ? ` (${per})` : ""}`;
   };
 
   const summaryLine = (m) => {
@@ -49,6 +50,8 @@ export async function mount(root) {
       m.live_problem ? h("div", { class: "msg warn", "data-testid": "live-problem" }, `Cannot run on the camera: ${m.live_problem}.`) : null,
       h("h3", {}, "Labels"), h("div", {}, (m.labels || []).join(", ") || "—"),
       h("h3", {}, "Trained on"), h("div", { class: "small" }, trainedOn(m) || "—", m.dataset_id ? ` · dataset ${m.dataset_id}` : ""),
+      // a model learnt from third-party recordings carries their terms (the research model: research use only)
+      m.summary?.terms ? h("div", { class: "msg warn small", "data-testid": "model-terms" }, `Terms: ${m.summary.terms}`) : null,
       (m.summary?.warnings || []).length ? h("div", { class: "msg warn small" }, h("b", {}, "Training warnings:"),
         h("ul", {}, m.summary.warnings.map((w) => h("li", {}, w)))) : null,
       h("h3", {}, "Parameters"), kv(m.params),
