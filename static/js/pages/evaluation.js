@@ -9,7 +9,8 @@ const FINISHED = new Set(["succeeded", "failed", "cancelled"]);
 // per-class fields that are counts, not rates
 const COUNT_KEYS = new Set(["support", "count", "n", "examples", "total", "frames", "segments", "events", "tp", "fp", "fn", "tn"]);
 
-function headline(ev) {
+// an evaluation's result in a few words (the Start page shows the latest one's)
+export function headline(ev) {
   const r = ev.result || {};
   if (typeof r.accuracy === "number") return `accuracy ${fmtPct(r.accuracy)} %`;
   const pc = r.per_class || {};

@@ -2,20 +2,10 @@
 // dataset and train -> evaluate -> go live. Each step says what exists already and links to its page;
 // the first step not done yet is marked as the next one.
 import { asList, get } from "../api.js";
-import { clear, errorSlot, fmtPct, h } from "../ui.js";
+import { clear, errorSlot, h } from "../ui.js";
+import { headline } from "./evaluation.js";
 
 export const title = "Start";
-
-function headline(ev) {
-  const r = ev.result || {};
-  if (typeof r.accuracy === "number") return `accuracy ${fmtPct(r.accuracy)} %`;
-  const pc = r.per_class || {};
-  const labs = Object.keys(pc);
-  if (labs.length && pc[labs[0]] && "tpr" in pc[labs[0]]) {
-    return `mean tpr ${fmtPct(labs.reduce((a, l) => a + (Number(pc[l].tpr) || 0), 0) / labs.length)} %`;
-  }
-  return ev.state;
-}
 
 export async function mount(root) {
   const err = errorSlot();
@@ -56,7 +46,7 @@ export async function mount(root) {
     { key: "evaluate", title: "Evaluate on clips it never saw", href: done.length ? `#/evaluation/${encodeURIComponent(done[0].id)}` : "#/evaluation",
       action: done.length ? "Latest result" : "Evaluate",
       text: "The paper's protocol (test clips joined into streams) and your recordings as they are: per-gesture rates with their 95 % intervals.",
-      status: done.length ? `${done.length} evaluation${done.length === 1 ? "" : "s"}; latest: ${headline(done[0])}` : "no evaluations yet", ok: done.length > 0 },
+      status: done.length ? `${done.length} evaluation${done.length === 1 ? "" : "s"}; latest: ${headline(done[0]) || done[0].state}` : "no evaluations yet", ok: done.length > 0 },
     { key: "live", title: "Go live", href: "#/live", action: "Live",
       text: "Activate a model, then watch a camera or a video on the server, or stream this browser's webcam; events come with each person's track id.",
       status: `active model: ${active ? `${active.name} (${(active.labels || []).join(", ")})` : "none"} · ${sources.length} server source${sources.length === 1 ? "" : "s"}`,
