@@ -3,7 +3,6 @@ it never saw; the measurement itself is :mod:`gesturelets.recognition.benchmark`
 happen inside the command functions."""
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -66,7 +65,7 @@ def video_skeletons(video: Path, key: str, cache: Path, pose_model: str = "moven
 def _bench_gestures(args) -> int:
     from gesturelets.recognition import benchmark as B
     from gesturelets.recognition.datasets import load_msr_action3d, load_ntu_skeleton, load_pku_mmd
-    from gesturelets.app.commands.gestures import open_model_or_fail
+    from gesturelets.app.commands.gestures import open_model_or_fail, print_result
 
     data = Path(args.data) if args.data else _default_data()
     if not data.is_dir():
@@ -131,11 +130,7 @@ def _bench_gestures(args) -> int:
            "at_model_rate": model_fps,
            "main_fps": args.main_fps, "headline": B.headline(results, args.main_fps), "results": results,
            "seconds": round(time.perf_counter() - t0, 1)}
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(doc, indent=1), encoding="utf-8")
-    print(json.dumps(doc))
-    return 0
+    return print_result(doc, args.out)
 
 
 def register(sub) -> None:

@@ -78,6 +78,16 @@ def _model_params(args) -> dict:
     return params
 
 
+def print_result(doc: dict, out: str | None = None) -> int:
+    """A command's result: one JSON line on stdout (its last line), and the same, indented, in ``out``
+    when given. Returns the exit code 0."""
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    print(json.dumps(doc))
+    return 0
+
+
 def open_model_or_fail(spec):
     """``open_model``: a shipped model's name, a model folder, or nothing (the default shipped model);
     what is wrong with it as a UserError."""
@@ -192,11 +202,7 @@ def _detect(args) -> int:
     for e in events:
         print(f"track {e.track} {e.label} frames [{e.start}, {e.end}) emitted {e.emitted} p={e.probability:.2f}",
               file=sys.stderr)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(doc, indent=1), encoding="utf-8")
-    print(json.dumps(doc))
-    return 0
+    return print_result(doc, args.out)
 
 
 # --- evaluate --------------------------------------------------------------------------------

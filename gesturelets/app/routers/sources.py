@@ -23,6 +23,14 @@ def _not_found(source_id: str) -> HTTPException:
     return HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no source {source_id!r}: see GET /api/sources")
 
 
+def _runner(service, source_id: str):
+    """The running source ``source_id``; 404 when there is none."""
+    runner = service.sources.get(source_id)
+    if runner is None:
+        raise _not_found(source_id)
+    return runner
+
+
 @router.post("/api/sources", status_code=status.HTTP_201_CREATED, response_model=SourceInfo,
              dependencies=[Auth], responses=errors(400, 401, 403, 409, 422, 429))
 async def create_source(body: SourceCreate, service: StreamServiceDep) -> SourceInfo:
@@ -44,9 +52,7 @@ async def list_sources(service: StreamServiceDep) -> list[SourceInfo]:
 @router.get("/api/sources/{source_id}", response_model=SourceInfo, dependencies=[Auth],
             responses=errors(401, 404, 429))
 async def get_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
-    runner = service.sources.get(source_id)
-    if runner is None:
-        raise _not_found(source_id)
+    runner = _runner(service, source_id)
     return runner.info()
 
 
@@ -54,9 +60,7 @@ async def get_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
              responses=errors(401, 404), summary="Stop reading and processing the source (its viewers stay "
                                                  "connected, told by a state message); start resumes it")
 async def stop_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
-    runner = service.sources.get(source_id)
-    if runner is None:
-        raise _not_found(source_id)
+    runner = _runner(service, source_id)
     await runner.halt()
     return runner.info()
 
@@ -64,9 +68,7 @@ async def stop_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
 @router.post("/api/sources/{source_id}/start", response_model=SourceInfo, dependencies=[Auth],
              responses=errors(401, 404), summary="Start a stopped source again (a file from its first frame)")
 async def start_source(source_id: str, service: StreamServiceDep) -> SourceInfo:
-    runner = service.sources.get(source_id)
-    if runner is None:
-        raise _not_found(source_id)
+    runner = _runner(service, source_id)
     await runner.resume()
     return runner.info()
 
